@@ -144,7 +144,9 @@ class FrameScanner:
                     i += 1
                     continue
                 full_len = msgtype.unpacker.size
-                if (incompat & ~IFLAG_SIGNED) or plen > full_len or (not v2 and plen != full_len):
+                # Extensions are never sent in MAVLink 1 and MAVLink 2 trims trailing zeros, so
+                # a payload may be shorter than the full struct but never longer.
+                if (incompat & ~IFLAG_SIGNED) or plen > full_len:
                     c.bad_header += 1
                     c.bytes_discarded += 1
                     i += 1

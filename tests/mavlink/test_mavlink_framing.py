@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from swarm_service.mavlink.framing import FrameDecoder, FrameScanner
-from swarm_service.mavlink.telemetry import Heartbeat, LocalPosition
+from swarm_service.mavlink.telemetry import CommandAck, Heartbeat, LocalPosition
 
 MAV = dialect.MAVLink(None, 1, 1)
 HB = dialect.MAVLink_heartbeat_message(2, 3, 1, 4, 3, 3).pack(MAV)
@@ -53,6 +53,18 @@ def test_mavlink1_frames_decode_too() -> None:
     assert v1[0] == 0xFE
     out = _telemetry(d, v1)
     assert len(out) == 1 and isinstance(out[0], Heartbeat)
+
+
+def test_mavlink1_frame_without_extension_fields_decodes() -> None:
+    # ArduPilot's C library sends COMMAND_ACK in MAVLink 1 as 3 bytes: no extensions
+    payload = struct.pack("<HB", 400, 4)
+    header = struct.pack("<BBBBBB", 0xFE, len(payload), 0, 1, 1, 77)
+    extra = dialect.mavlink_map[77].crc_extra
+    crc = dialect.x25crc(header[1:] + payload + bytes((extra,))).crc
+    out = _telemetry(FrameDecoder(), header + payload + struct.pack("<H", crc))
+    assert len(out) == 1
+    ack = out[0]
+    assert isinstance(ack, CommandAck) and (ack.command, ack.result) == (400, 4)
 
 
 def test_nan_payload_with_valid_crc_is_counted_as_rejected() -> None:
