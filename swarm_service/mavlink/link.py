@@ -230,11 +230,12 @@ class VehicleLink:
                 return
             except LinkError as exc:
                 last_error = exc
-            if self._clock() + 0.2 > deadline:
+            remaining = deadline - self._clock()
+            if remaining <= 0:
                 raise LinkTimeout(
                     f"{self.endpoint}: not reachable within {timeout_s:.1f} s: {last_error}"
                 )
-            self._sleep(0.2)
+            self._sleep(min(0.2, remaining))
 
     def reconnect(self, timeout_s: float, *, reapply_streams: bool = True) -> Heartbeat:
         """Re-open a dropped link and wait for a fresh HEARTBEAT (mode, armed) from it.
