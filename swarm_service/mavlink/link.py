@@ -754,7 +754,6 @@ class VehicleLink:
         while self._clock() < deadline:
             attempt += 1
             beat()
-            hb = self._require_heartbeat()
             try:
                 if not self.in_guided_mode():
                     report("mode", detail or "setting GUIDED")
@@ -780,16 +779,14 @@ class VehicleLink:
                         report("ready", f"at {pos.altitude_m:.2f} m")
                         return pos
                     except LinkTimeout:
-                        hb = self._require_heartbeat()
-                        if not hb.armed or self._clock() >= deadline:
-                            raise
+                        if not self._require_heartbeat().armed or self._clock() >= deadline:
+                            raise  # disarmed itself (no climb) or out of time: retry / give up
             except (CommandRejected, CommandTimeout, LinkTimeout) as exc:
                 if isinstance(exc, CommandRejected) and not exc.retry_may_succeed:
                     raise
                 detail = why(exc)
                 report("waiting", detail)
                 wait_retry()
-            del hb
         raise VehicleNotReady(
             f"{self.endpoint}: not ready for flight within {ready_timeout_s:.0f} s"
             + (f": {detail}" if detail else "")
