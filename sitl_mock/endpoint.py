@@ -1,0 +1,815 @@
+"""MAVLink endpoint of one simulated vehicle: parsing, dispatch, streams, faults, replies.
+
+Transport-agnostic: a ``Link`` gets bytes in through ``Link.receive`` and hands bytes out through
+the ``write`` callable it was built with; the server owns the sockets. All times are the
+vehicle's simulated seconds.
+
+Wire behaviour follows ArduPilot's GCS_MAVLINK:
+
+* each link starts sending MAVLink 1 and switches to MAVLink 2 once it receives a MAVLink 2
+  frame (unsigned links; messages with ids > 255 cannot be sent in MAVLink 1 and are skipped);
+* data streams are off until asked: REQUEST_DATA_STREAM sets a stream group's rate on the
+  link it came on; MAV_CMD_SET_MESSAGE_INTERVAL sets one message (−1 off, 0 default = the
+  group's current rate, else off); HEARTBEAT is always 1 Hz unless its interval is set;
+* messages addressed to another system (target_system not 0 or ours) or to a component other
+  than 0 or 1 are not acted on;
+* every COMMAND_LONG/COMMAND_INT gets one COMMAND_ACK; SET_MODE is acked with command id 11.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v10 import ardupilotmega as apm1
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from sitl_mock.params import PARAM_BY_NAME, PARAM_DEFS, PARAM_INDEX, ParamError
+from sitl_mock.vehicle import Frame, Result, Severity, TargetOutcome, Vehicle
+
+COMPONENT_ID = 1
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7-official"
+MAX_STREAM_HZ = 50.0
+MAX_OUT_QUEUE = 4096
+MSG_ID_SET_MODE = 11
+
+# ArduCopter's stream groups (GCS_Mavlink.cpp STREAM_*_msgs), restricted to what we send
+STREAMS: dict[int, tuple[int, ...]] = {
+    apm.MAV_DATA_STREAM_RAW_SENSORS: (
+        apm.MAVLINK_MSG_ID_RAW_IMU,
+        apm.MAVLINK_MSG_ID_SCALED_PRESSURE,
+    ),
+    apm.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        apm.MAVLINK_MSG_ID_SYS_STATUS,
+        apm.MAVLINK_MSG_ID_POWER_STATUS,
+        apm.MAVLINK_MSG_ID_MEMINFO,
+        apm.MAVLINK_MSG_ID_MISSION_CURRENT,
+        apm.MAVLINK_MSG_ID_GPS_RAW_INT,
+        apm.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
+    ),
+    apm.MAV_DATA_STREAM_POSITION: (
+        apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    ),
+    apm.MAV_DATA_STREAM_RC_CHANNELS: (
+        apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        apm.MAVLINK_MSG_ID_RC_CHANNELS,
+    ),
+    apm.MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    apm.MAV_DATA_STREAM_EXTRA1: (apm.MAVLINK_MSG_ID_ATTITUDE,),
+    apm.MAV_DATA_STREAM_EXTRA2: (apm.MAVLINK_MSG_ID_VFR_HUD,),
+    apm.MAV_DATA_STREAM_EXTRA3: (
+        apm.MAVLINK_MSG_ID_SYSTEM_TIME,
+        apm.MAVLINK_MSG_ID_WIND,
+        apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        apm.MAVLINK_MSG_ID_VIBRATION,
+        apm.MAVLINK_MSG_ID_BATTERY_STATUS,
+        apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    ),
+}
+STREAM_OF: dict[int, int] = {m: s for s, ms in STREAMS.items() for m in ms}
+# messages that can be requested or scheduled but are in no stream group
+EXTRA_MESSAGES = (
+    apm.MAVLINK_MSG_ID_HEARTBEAT,
+    apm.MAVLINK_MSG_ID_HOME_POSITION,
+    apm.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    apm.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+)
+SENDABLE: frozenset[int] = frozenset(STREAM_OF) | frozenset(EXTRA_MESSAGES)
+
+_V1_BASE_LEN: dict[int, int] = {i: c.unpacker.size for i, c in apm1.mavlink_map.items()}
+
+
+@dataclass
+class LinkStats:
+    rx_bytes: int = 0
+    rx_msgs: int = 0
+    rx_bad: int = 0
+    rx_unknown: int = 0
+    rx_lost: int = 0
+    rx_dropped: int = 0
+    tx_msgs: int = 0
+    tx_lost: int = 0
+    tx_dropped: int = 0
+    tx_skipped_v1: int = 0
+    parser_resets: int = 0
+
+
+def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
+    """Frame ``msg`` in MAVLink 2, or in MAVLink 1 with the extension fields cut (None if the
+    id does not fit MAVLink 1)."""
+    if v2:
+        return bytes(msg.pack(mav))
+    base = _V1_BASE_LEN.get(msg.id)
+    if base is None or msg.id > 255:
+        return None
+    full = msg.pack(mav, force_mavlink1=True)
+    payload = bytes(full[6 : 6 + full[1]])[:base]
+    header = struct.pack(
+        "<BBBBBB", 0xFE, len(payload), mav.seq, mav.srcSystem, mav.srcComponent, msg.id
+    )
+    crc = apm.x25crc(header[1:] + payload)
+    crc.accumulate(struct.pack("B", msg.crc_extra))
+    return header + payload + struct.pack("<H", crc.crc)
+
+
+class Link:
+    """One MAVLink peer of a vehicle (a TCP client or the UDP output)."""
+
+    def __init__(self, name: str, write: Callable[[bytes], None], sysid: int) -> None:
+        self.name = name
+        self._write = write
+        self.mav = apm.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self.mav.robust_parsing = True
+        self.v2 = False
+        self.intervals_s: dict[int, float] = {apm.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+        self.stream_hz: dict[int, float] = {}
+        self.next_due_s: dict[int, float] = {apm.MAVLINK_MSG_ID_HEARTBEAT: 0.0}
+        self.outq: deque[tuple[float, bytes]] = deque()
+        self.last_release_s = 0.0
+        self.stats = LinkStats()
+        self.closed = False
+
+    def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
+        if interval_s is None or interval_s <= 0.0:
+            self.intervals_s.pop(msg_id, None)
+            self.next_due_s.pop(msg_id, None)
+        else:
+            self.intervals_s[msg_id] = interval_s
+            self.next_due_s[msg_id] = now_s
+
+    def reset_parser(self) -> None:
+        sysid = self.mav.srcSystem
+        seq = self.mav.seq
+        self.mav = apm.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self.mav.robust_parsing = True
+        self.mav.seq = seq
+        self.stats.parser_resets += 1
+
+
+class VehicleEndpoint:
+    """Everything a MAVLink client can see of one vehicle."""
+
+    def __init__(self, vehicle: Vehicle, instance: int, seed: int, udp_out: bool = False) -> None:
+        self.vehicle = vehicle
+        self.instance = instance
+        self.links: list[Link] = []
+        self.boot_sysid = vehicle.sysid
+        """SYSID_THISMAV as read at boot; like ArduPilot, a change takes effect on restart."""
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, instance, 7]))
+        self.link_drop_until_s = -1.0
+        self.boot_unix_us = 0
+        self.dispatch: dict[str, Callable[[Link, Any], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
+            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
+            "TIMESYNC": self._on_timesync,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "RC_CHANNELS_OVERRIDE": self._on_rc_override,
+            "AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request,
+            "SYSTEM_TIME": self._ignore,
+        }
+
+    # ------------------------------------------------------------------ links
+    @property
+    def sysid(self) -> int:
+        return self.boot_sysid
+
+    @property
+    def now_s(self) -> float:
+        return self.vehicle.time_s
+
+    def add_link(self, name: str, write: Callable[[bytes], None]) -> Link:
+        link = Link(name, write, self.sysid)
+        self.links.append(link)
+        return link
+
+    def remove_link(self, link: Link) -> None:
+        link.closed = True
+        if link in self.links:
+            self.links.remove(link)
+
+    @property
+    def link_dropped(self) -> bool:
+        return self.now_s < self.link_drop_until_s
+
+    def _lost(self) -> bool:
+        pct = self.vehicle.params.get("SIM_LOSS_PCT")
+        return pct > 0.0 and self.rng.random() * 100.0 < pct
+
+    # ------------------------------------------------------------------ receive
+    def receive(self, link: Link, data: bytes) -> None:
+        """Feed raw bytes from a peer. Never raises for any byte content."""
+        link.stats.rx_bytes += len(data)
+        if self.link_dropped:
+            link.stats.rx_dropped += len(data)
+            return
+        try:
+            msgs = link.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises assorted errors on garbage; count and resync
+            link.stats.rx_bad += 1
+            link.reset_parser()
+            return
+        for msg in msgs:
+            self._handle(link, msg)
+
+    def _handle(self, link: Link, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            link.stats.rx_bad += 1
+            return
+        if mtype.startswith("UNKNOWN"):
+            link.stats.rx_unknown += 1
+            return
+        if self._lost():
+            link.stats.rx_lost += 1
+            return
+        link.stats.rx_msgs += 1
+        if not link.v2 and msg.get_msgbuf()[0] == apm.PROTOCOL_MARKER_V2:
+            link.v2 = True
+        handler = self.dispatch.get(mtype)
+        if handler is None:
+            return
+        try:
+            handler(link, msg)
+        except (ValueError, OverflowError, struct.error, TypeError):
+            # a field that our handler cannot use (e.g. an int conversion of inf): drop it
+            link.stats.rx_bad += 1
+
+    def _for_us(self, msg: Any, component: bool = True) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        if ts not in (0, self.sysid):
+            return False
+        if component:
+            tc = getattr(msg, "target_component", 0)
+            if tc not in (0, COMPONENT_ID):
+                return False
+        return True
+
+    def _ignore(self, link: Link, msg: Any) -> None:
+        return None
+
+    # ------------------------------------------------------------------ send
+    def send(self, link: Link, msg: Any) -> None:
+        if link.closed:
+            return
+        if self.link_dropped:
+            link.stats.tx_dropped += 1
+            return
+        if self._lost():
+            link.stats.tx_lost += 1
+            link.mav.seq = (
+                link.mav.seq + 1
+            ) % 256  # the peer sees a sequence gap, as on a real link
+            return
+        buf = pack_message(msg, link.mav, link.v2)
+        if buf is None:
+            link.stats.tx_skipped_v1 += 1
+            return
+        link.mav.seq = (link.mav.seq + 1) % 256
+        link.stats.tx_msgs += 1
+        p = self.vehicle.params
+        lat_s = max(p.get("SIM_LAT_MS"), 0.0) / 1000.0
+        jit_s = max(p.get("SIM_JIT_MS"), 0.0) / 1000.0
+        if lat_s <= 0.0 and jit_s <= 0.0 and not link.outq:
+            link._write(buf)
+            return
+        release = self.now_s + lat_s + (self.rng.random() * jit_s if jit_s > 0 else 0.0)
+        release = max(release, link.last_release_s)  # a stream keeps its order
+        link.last_release_s = release
+        if len(link.outq) >= MAX_OUT_QUEUE:
+            link.stats.tx_dropped += 1
+            return
+        link.outq.append((release, buf))
+
+    def broadcast(self, msg: Any) -> None:
+        for link in list(self.links):
+            self.send(link, msg)
+
+    def flush_delayed(self) -> None:
+        now = self.now_s
+        for link in self.links:
+            q = link.outq
+            while q and q[0][0] <= now:
+                link._write(q.popleft()[1])
+
+    def ack(self, link: Link, msg: Any, command: int, result: int) -> None:
+        self.send(
+            link,
+            apm.MAVLink_command_ack_message(
+                command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
+
+    def text(self, severity: int, text: str) -> None:
+        self.broadcast(apm.MAVLink_statustext_message(int(severity), text.encode()[:50]))
+
+    # ------------------------------------------------------------------ periodic
+    def tick(self) -> None:
+        """Send what is due: STATUSTEXTs, scheduled messages, delayed bytes."""
+        v = self.vehicle
+        while v.outbox:
+            sev, txt = v.outbox.popleft()
+            self.text(sev, txt)
+        p = v.params
+        drop = p.get("SIM_LINK_DROP_S")
+        if drop > 0.0:
+            self.link_drop_until_s = self.now_s + drop
+            p.set("SIM_LINK_DROP_S", 0.0)  # a one-shot trigger, like a button
+        now = self.now_s
+        for link in list(self.links):
+            for msg_id, due in list(link.next_due_s.items()):
+                if now + 1e-9 < due:
+                    continue
+                interval = link.intervals_s[msg_id]
+                nxt = due + interval
+                link.next_due_s[msg_id] = nxt if nxt > now else now + interval
+                m = self.build(msg_id)
+                if m is not None:
+                    self.send(link, m)
+        self.flush_delayed()
+
+    # ------------------------------------------------------------------ builders
+    def heartbeat(self) -> Any:
+        v = self.vehicle
+        base = apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        base |= apm.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if v.mode in (4, 3, 6):
+            base |= apm.MAV_MODE_FLAG_GUIDED_ENABLED
+        if v.armed:
+            base |= apm.MAV_MODE_FLAG_SAFETY_ARMED
+        return apm.MAVLink_heartbeat_message(
+            apm.MAV_TYPE_QUADROTOR,
+            apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base,
+            int(v.mode),
+            int(v.system_status),
+            3,
+        )
+
+    def build(self, msg_id: int) -> Any:
+        v = self.vehicle
+        if msg_id == apm.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        tm = v.telemetry()
+        t_ms = tm.time_boot_ms & 0xFFFFFFFF
+        pos, vel = tm.pos_ned_m, tm.vel_ned_m_s
+        if msg_id == apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return apm.MAVLink_local_position_ned_message(t_ms, *pos, *vel)
+        if msg_id == apm.MAVLINK_MSG_ID_ATTITUDE:
+            return apm.MAVLink_attitude_message(
+                t_ms, tm.roll_rad, tm.pitch_rad, tm.yaw_rad, 0.0, 0.0, 0.0
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = v.ned_to_global(pos)
+            rel = v.home_ned_m[2] - pos[2]
+            hdg = int(math.degrees(tm.yaw_rad) % 360.0 * 100) % 36000
+            return apm.MAVLink_global_position_int_message(
+                t_ms,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                int(alt * 1000),
+                int(rel * 1000),
+                _i16(vel[0] * 100),
+                _i16(vel[1] * 100),
+                _i16(vel[2] * 100),
+                hdg,
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = 0x0020_FC2F  # gyro, accel, mag, baro, gps, rc, motors, AHRS, battery
+            health = sensors if v.ekf_ready else sensors & ~0x0020_0000
+            return apm.MAVLink_sys_status_message(
+                sensors,
+                sensors,
+                health,
+                250,
+                12600 - int(400 * tm.thrust_frac),
+                int(100 + 1500 * tm.thrust_frac),
+                95,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return apm.MAVLink_system_time_message(self.boot_unix_us + int(v.time_s * 1e6), t_ms)
+        if msg_id == apm.MAVLINK_MSG_ID_VFR_HUD:
+            gs = math.hypot(vel[0], vel[1])
+            return apm.MAVLink_vfr_hud_message(
+                gs,
+                gs,
+                int(math.degrees(tm.yaw_rad) % 360.0),
+                int(100 * tm.thrust_frac),
+                v.ekf_origin.alt_m - pos[2],
+                -vel[2],
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
+            var = 0.05 if v.ekf_ready else 1.5
+            return apm.MAVLink_ekf_status_report_message(v.ekf_flags, var, var, var, var, 0.0, 0.0)
+        if msg_id == apm.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = v.ned_to_global(v.home_ned_m)
+            return apm.MAVLink_home_position_message(
+                int(lat * 1e7),
+                int(lon * 1e7),
+                int(alt * 1000),
+                *v.home_ned_m,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                self.boot_unix_us + int(v.time_s * 1e6),
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            o = v.ekf_origin
+            return apm.MAVLink_gps_global_origin_message(
+                int(o.lat_deg * 1e7),
+                int(o.lon_deg * 1e7),
+                int(o.alt_m * 1000),
+                self.boot_unix_us + int(v.time_s * 1e6),
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_GPS_RAW_INT:
+            lat, lon, alt = v.ned_to_global(pos)
+            return apm.MAVLink_gps_raw_int_message(
+                int(v.time_s * 1e6),
+                3 if v.ekf_ready else 1,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                int(alt * 1000),
+                121,
+                65535,
+                int(math.hypot(vel[0], vel[1]) * 100),
+                65535,
+                10,
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self.autopilot_version()
+        if msg_id == apm.MAVLINK_MSG_ID_BATTERY_STATUS:
+            volt = 12600 - int(400 * tm.thrust_frac)
+            return apm.MAVLink_battery_status_message(
+                0,
+                0,
+                0,
+                32767,
+                [volt] + [65535] * 9,
+                int(100 + 1500 * tm.thrust_frac),
+                -1,
+                -1,
+                95,
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if not v.armed or v.land_complete:
+                landed = apm.MAV_LANDED_STATE_ON_GROUND
+            else:
+                landed = apm.MAV_LANDED_STATE_IN_AIR
+            return apm.MAVLink_extended_sys_state_message(0, landed)
+        if msg_id == apm.MAVLINK_MSG_ID_VIBRATION:
+            return apm.MAVLink_vibration_message(int(v.time_s * 1e6), 0.01, 0.01, 0.01, 0, 0, 0)
+        if msg_id == apm.MAVLINK_MSG_ID_WIND:
+            g = v.state.gust_ned_m_s
+            ws = v.derived.phys.wind_steady_ned_m_s
+            wn, we, wd = g[0] + ws[0], g[1] + ws[1], g[2] + ws[2]
+            direction = math.degrees(math.atan2(-we, -wn)) % 360.0
+            return apm.MAVLink_wind_message(direction, math.hypot(wn, we), -wd)
+        if msg_id == apm.MAVLINK_MSG_ID_RAW_IMU:
+            return apm.MAVLink_raw_imu_message(
+                int(v.time_s * 1e6), 0, 0, -1000, 0, 0, 0, 200, 0, 400
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_SCALED_PRESSURE:
+            return apm.MAVLink_scaled_pressure_message(t_ms, 1013.25 - 0.12 * -pos[2], 0.0, 2500)
+        if msg_id == apm.MAVLINK_MSG_ID_POWER_STATUS:
+            return apm.MAVLink_power_status_message(5000, 0, 0)
+        if msg_id == apm.MAVLINK_MSG_ID_MEMINFO:
+            return apm.MAVLink_meminfo_message(0, 65535, 131072)
+        if msg_id == apm.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return apm.MAVLink_mission_current_message(0)
+        if msg_id == apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            pwm = 1000 + int(1000 * tm.thrust_frac) if v.armed else 1000
+            return apm.MAVLink_servo_output_raw_message(
+                int(v.time_s * 1e6) & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0
+            )
+        if msg_id == apm.MAVLINK_MSG_ID_RC_CHANNELS:
+            ch = [1500, 1500, v.rc_throttle_pwm, 1500] + [1500] * 4 + [0] * 10
+            return apm.MAVLink_rc_channels_message(t_ms, 8, *ch, 255)
+        if msg_id in (
+            apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+            apm.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
+        ):
+            tg = v.target
+            p_ref = tuple(v.ctrl.p_ref)
+            v_ref = tuple(v.ctrl.v_ref)
+            if msg_id == apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+                return apm.MAVLink_position_target_local_ned_message(
+                    t_ms,
+                    apm.MAV_FRAME_LOCAL_NED,
+                    0,
+                    *p_ref,
+                    *v_ref,
+                    *tg.accel_ned_m_s2,
+                    tg.yaw_rad or 0.0,
+                    tg.yaw_rate_rad_s,
+                )
+            lat, lon, alt = v.ned_to_global((p_ref[0], p_ref[1], p_ref[2]))
+            return apm.MAVLink_position_target_global_int_message(
+                t_ms,
+                apm.MAV_FRAME_GLOBAL_INT,
+                0,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                alt,
+                *v_ref,
+                *tg.accel_ned_m_s2,
+                tg.yaw_rad or 0.0,
+                tg.yaw_rate_rad_s,
+            )
+        return None
+
+    def autopilot_version(self) -> Any:
+        caps = (
+            apm.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | apm.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | apm.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | apm.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | apm.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | apm.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | apm.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+            | apm.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+        )
+        uid = 0x4D4F434B00000000 | (self.instance & 0xFFFF)  # "MOCK" + instance
+        return apm.MAVLink_autopilot_version_message(
+            caps,
+            FLIGHT_SW_VERSION,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x1209,
+            0x5740,
+            uid,
+            [0] * 18,
+        )
+
+    # ------------------------------------------------------------------ handlers
+    def _on_heartbeat(self, link: Link, msg: Any) -> None:
+        self.vehicle.gcs_heartbeat(msg.get_srcSystem())
+
+    def _on_autopilot_version_request(self, link: Link, msg: Any) -> None:
+        if self._for_us(msg):
+            self.send(link, self.autopilot_version())
+
+    def _on_set_mode(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg, component=False):
+            return
+        result = self._set_mode_common(msg.base_mode, msg.custom_mode)
+        self.ack(link, msg, MSG_ID_SET_MODE, result)
+
+    def _set_mode_common(self, base_mode: float, custom_mode: float) -> Result:
+        if int(base_mode) & apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return self.vehicle.set_mode(int(custom_mode))
+        return Result.FAILED
+
+    def _on_request_data_stream(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        hz = 0.0 if msg.start_stop == 0 else min(float(msg.req_message_rate), MAX_STREAM_HZ)
+        ids = list(STREAMS) if msg.req_stream_id == apm.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
+        for sid in ids:
+            if sid not in STREAMS:
+                continue
+            link.stream_hz[sid] = hz
+            for mid in STREAMS[sid]:
+                link.set_interval(mid, 1.0 / hz if hz > 0 else None, self.now_s)
+
+    def _on_timesync(self, link: Link, msg: Any) -> None:
+        if msg.tc1 != 0:
+            return
+        now_ns = int(self.now_s * 1e9)
+        self.send(
+            link,
+            apm.MAVLink_timesync_message(
+                now_ns, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
+
+    def _on_mission_request_list(self, link: Link, msg: Any) -> None:
+        if self._for_us(msg):
+            self.send(
+                link,
+                apm.MAVLink_mission_count_message(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                ),
+            )
+
+    def _on_rc_override(self, link: Link, msg: Any) -> None:
+        if self._for_us(msg) and msg.chan3_raw != 65535:
+            self.vehicle.rc_override(int(msg.chan3_raw))
+
+    # --- parameters
+    def param_value(self, index: int) -> Any:
+        d = PARAM_DEFS[index]
+        return apm.MAVLink_param_value_message(
+            d.name.encode(),
+            float(self.vehicle.params.get(d.name)),
+            int(d.ptype),
+            len(PARAM_DEFS),
+            index,
+        )
+
+    def _on_param_request_list(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        for i in range(len(PARAM_DEFS)):
+            self.send(link, self.param_value(i))
+
+    def _on_param_request_read(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        if msg.param_index >= 0:
+            if msg.param_index < len(PARAM_DEFS):
+                self.send(link, self.param_value(msg.param_index))
+            return
+        name = _param_name(msg.param_id)
+        if name in PARAM_INDEX:
+            self.send(link, self.param_value(PARAM_INDEX[name]))
+
+    def _on_param_set(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        name = _param_name(msg.param_id)
+        if name not in PARAM_BY_NAME:
+            return  # ArduPilot stays silent about unknown parameters
+        try:
+            self.vehicle.params.set(name, float(msg.param_value))
+        except ParamError:
+            return  # NaN/inf: ignored, like ArduPilot
+        # the new value goes to every link (ArduPilot broadcasts PARAM_VALUE on change)
+        self.broadcast(self.param_value(PARAM_INDEX[name]))
+
+    # --- commands
+    def _on_command_long(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        )
+        result = self.command(link, msg.command, params, None)
+        self.ack(link, msg, msg.command, result)
+
+    def _on_command_int(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        result = self.command(link, msg.command, params, msg.frame)
+        self.ack(link, msg, msg.command, result)
+
+    def command(self, link: Link, cmd: int, p: tuple[float, ...], frame: int | None) -> Result:
+        """Run a MAV_CMD; ``frame`` is None for COMMAND_LONG."""
+        v = self.vehicle
+        if cmd == apm.MAV_CMD_COMPONENT_ARM_DISARM:
+            return v.command_arm_disarm(p[0], p[1])
+        if cmd == apm.MAV_CMD_NAV_TAKEOFF:
+            if frame is not None and frame not in (
+                Frame.GLOBAL_RELATIVE_ALT,
+                Frame.GLOBAL_RELATIVE_ALT_INT,
+            ):
+                return Result.DENIED
+            return v.takeoff(p[6])
+        if cmd == apm.MAV_CMD_NAV_LAND:
+            return v.land()
+        if cmd == apm.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return v.rtl()
+        if cmd == apm.MAV_CMD_DO_SET_MODE:
+            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+                return Result.FAILED
+            return self._set_mode_common(p[0], p[1])
+        if cmd == apm.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_message_interval(link, p[0], p[1])
+        if cmd == apm.MAV_CMD_GET_MESSAGE_INTERVAL:
+            if not math.isfinite(p[0]):
+                return Result.FAILED
+            mid = int(p[0])
+            iv = link.intervals_s.get(mid)
+            us = int(iv * 1e6) if iv else (-1 if mid in SENDABLE else 0)
+            self.send(link, apm.MAVLink_message_interval_message(mid & 0xFFFF, us))
+            return Result.ACCEPTED
+        if cmd == apm.MAV_CMD_REQUEST_MESSAGE:
+            if not math.isfinite(p[0]) or int(p[0]) not in SENDABLE:
+                return Result.FAILED
+            m = self.build(int(p[0]))
+            if m is None:
+                return Result.FAILED
+            self.send(link, m)
+            return Result.ACCEPTED
+        if cmd == apm.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            if p[0] == 1.0:
+                self.send(link, self.autopilot_version())
+            return Result.ACCEPTED
+        if cmd == apm.MAV_CMD_GET_HOME_POSITION:
+            self.send(link, self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
+            return Result.ACCEPTED
+        if cmd == apm.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            return Result.UNSUPPORTED
+        return Result.UNSUPPORTED
+
+    def _set_message_interval(self, link: Link, msg_id_f: float, interval_us_f: float) -> Result:
+        if not (math.isfinite(msg_id_f) and math.isfinite(interval_us_f)):
+            return Result.FAILED
+        mid = int(msg_id_f)
+        if mid not in SENDABLE:
+            v = self.vehicle
+            v.send_text(Severity.INFO, f"No ap_message for mavlink id ({mid})")
+            return Result.DENIED
+        us = int(interval_us_f)
+        interval_s: float | None
+        if us == 0:
+            if mid == apm.MAVLINK_MSG_ID_HEARTBEAT:
+                interval_s = 1.0
+            else:
+                hz = link.stream_hz.get(STREAM_OF.get(mid, -1), 0.0)
+                interval_s = 1.0 / hz if hz > 0 else None
+        elif us < 0:
+            interval_s = None
+        else:
+            interval_s = min(max(us, 1000), 60_000_000) / 1e6
+        link.set_interval(mid, interval_s, self.now_s)
+        return Result.ACCEPTED
+
+    # --- GUIDED targets
+    def _on_set_position_target_local_ned(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        self.vehicle.set_position_target(
+            msg.coordinate_frame,
+            msg.type_mask,
+            (msg.x, msg.y, msg.z),
+            (msg.vx, msg.vy, msg.vz),
+            (msg.afx, msg.afy, msg.afz),
+            msg.yaw,
+            msg.yaw_rate,
+        )
+
+    def _on_set_position_target_global_int(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        self.vehicle.set_position_target_global(
+            msg.coordinate_frame,
+            msg.type_mask,
+            msg.lat_int,
+            msg.lon_int,
+            msg.alt,
+            (msg.vx, msg.vy, msg.vz),
+            (msg.afx, msg.afy, msg.afz),
+            msg.yaw,
+            msg.yaw_rate,
+        )
+
+    def _on_set_attitude_target(self, link: Link, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        q = (msg.q[0], msg.q[1], msg.q[2], msg.q[3])
+        self.vehicle.set_attitude_target(msg.type_mask, q, msg.body_yaw_rate, msg.thrust)
+
+    def outcome_counts(self) -> dict[str, int]:
+        c = self.vehicle.counters
+        return {k: int(getattr(c, k)) for k in vars(c)}
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+def _i16(x: float) -> int:
+    if not math.isfinite(x):
+        return 0
+    return max(-32768, min(32767, int(x)))
+
+
+__all__ = ["STREAMS", "Link", "LinkStats", "TargetOutcome", "VehicleEndpoint", "pack_message"]

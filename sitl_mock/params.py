@@ -1,0 +1,214 @@
+"""Parameter table of the simulated ArduCopter and its per-instance persistence.
+
+Names, units and defaults follow ArduCopter 4.5 where the parameter exists there (cm, cm/s,
+centidegrees, seconds as ArduPilot uses them); the ``SIM_*`` parameters are the mock's own
+physics and fault-injection knobs (documented in ``sitl_mock/README.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+
+
+class ParamType(IntEnum):
+    """MAV_PARAM_TYPE values used by ArduPilot."""
+
+    INT8 = 2
+    INT16 = 4
+    INT32 = 6
+    REAL32 = 9
+
+
+_INT_RANGE = {
+    ParamType.INT8: (-128, 127),
+    ParamType.INT16: (-32768, 32767),
+    ParamType.INT32: (-(2**31), 2**31 - 1),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    name: str
+    default: float
+    ptype: ParamType
+    doc: str
+
+
+def _p(name: str, default: float, ptype: ParamType, doc: str) -> ParamDef:
+    return ParamDef(name, default, ptype, doc)
+
+
+I8, I16, I32, F = ParamType.INT8, ParamType.INT16, ParamType.INT32, ParamType.REAL32
+
+PARAM_DEFS: tuple[ParamDef, ...] = (
+    _p("SYSID_THISMAV", 1, I16, "MAVLink system id of this vehicle"),
+    _p("SYSID_MYGCS", 255, I16, "system id of the GCS whose heartbeats keep FS_GCS quiet"),
+    _p("FORMAT_VERSION", 120, I16, "eeprom format version (informational)"),
+    _p("ARMING_CHECK", 1, I32, "1: run pre-arm checks; 0: skip them"),
+    _p("DISARM_DELAY", 10, I8, "s; auto-disarm after this long landed and armed (0: never)"),
+    _p("ANGLE_MAX", 3000, I16, "cdeg; maximum lean angle"),
+    _p("GUID_TIMEOUT", 3.0, F, "s; velocity/accel/attitude targets expire after this"),
+    _p("GUID_OPTIONS", 0, I32, "bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust, not climb rate"),
+    _p(
+        "FS_GCS_ENABLE",
+        0,
+        I8,
+        "GCS failsafe: 0 off, 1 RTL, 2 RTL, 3 SmartRTL->RTL, 4 SmartRTL->LAND, 5 LAND",
+    ),
+    _p("FS_GCS_TIMEOUT", 5.0, F, "s; GCS heartbeat loss before the failsafe triggers"),
+    _p("FS_OPTIONS", 0, I32, "bit 3 (8): continue landing; bit 4 (16): continue in pilot modes"),
+    _p("PILOT_SPEED_UP", 250, I16, "cm/s; maximum climb rate (pilot modes, attitude climb)"),
+    _p("PILOT_SPEED_DN", 0, I16, "cm/s; maximum descent rate (0: use PILOT_SPEED_UP)"),
+    _p("PILOT_ACCEL_Z", 250, I16, "cm/s/s; vertical acceleration in pilot modes"),
+    _p("PILOT_TKOFF_ALT", 0, F, "cm; pilot takeoff altitude (informational)"),
+    _p("WPNAV_SPEED", 1000, F, "cm/s; horizontal speed for position targets"),
+    _p("WPNAV_SPEED_UP", 250, F, "cm/s; climb rate for position targets and takeoff"),
+    _p("WPNAV_SPEED_DN", 150, F, "cm/s; descent rate for position targets"),
+    _p("WPNAV_ACCEL", 250, F, "cm/s/s; horizontal acceleration limit"),
+    _p("WPNAV_ACCEL_Z", 100, F, "cm/s/s; vertical acceleration limit"),
+    _p("WPNAV_RADIUS", 200, F, "cm; waypoint radius"),
+    _p("LAND_SPEED", 50, I16, "cm/s; final descent rate in LAND"),
+    _p("LAND_SPEED_HIGH", 0, I16, "cm/s; descent rate above LAND_ALT_LOW (0: WPNAV_SPEED_DN)"),
+    _p("LAND_ALT_LOW", 1000, I16, "cm; altitude where LAND slows to LAND_SPEED"),
+    _p("RTL_ALT", 1500, I16, "cm; minimum altitude for the return leg of RTL"),
+    _p("RTL_SPEED", 0, I16, "cm/s; horizontal RTL speed (0: WPNAV_SPEED)"),
+    _p("RTL_ALT_FINAL", 0, I16, "cm; final RTL altitude (0: land)"),
+    _p("PSC_POSZ_P", 1.0, F, "vertical position P gain"),
+    _p("PSC_VELZ_P", 5.0, F, "vertical velocity P gain"),
+    _p("PSC_POSXY_P", 1.0, F, "horizontal position P gain"),
+    _p("PSC_VELXY_P", 2.0, F, "horizontal velocity P gain"),
+    _p("FLTMODE1", 0, I8, "flight mode for switch position 1"),
+    _p("SERIAL0_PROTOCOL", 2, I8, "2: MAVLink2"),
+    _p("SERIAL0_BAUD", 115, I32, "console baud / 1000 (informational)"),
+    _p("BATT_CAPACITY", 3300, I32, "mAh"),
+    # --- the mock's own physics parameters ---
+    _p("SIM_ARM_DELAY", 5.0, F, "s; pre-arm 'EKF ready' delay after boot"),
+    _p("SIM_MASS_KG", 0.08, F, "kg; nominal airframe mass (paper: 0.08)"),
+    _p("SIM_MASS_PCT", 0.0, F, "%; payload change: true mass = SIM_MASS_KG*(1+pct/100)"),
+    _p("SIM_KF", 3.1e-8, F, "N/(rad/s)^2; rotor thrust coefficient (paper: 3.1e-8)"),
+    _p("SIM_RPM_MAX", 35000.0, F, "rpm; rotor speed limit (thrust limit 4*kf*w^2)"),
+    _p("SIM_ACT_TAU", 0.05, F, "s; first-order thrust (actuator) lag"),
+    _p("SIM_ATT_TAU", 0.08, F, "s; first-order attitude lag"),
+    _p("SIM_DRAG_LIN", 0.02, F, "N/(m/s); linear drag"),
+    _p("SIM_DRAG_QUAD", 0.005, F, "N/(m/s)^2; quadratic drag"),
+    _p("SIM_WIND_SPD", 0.0, F, "m/s; steady horizontal wind speed"),
+    _p("SIM_WIND_DIR", 0.0, F, "deg; direction the steady wind blows from"),
+    _p("SIM_WIND_GUST", 0.2, F, "m/s; gust bound W: |gust| < W always (paper Assumption 1)"),
+    _p("SIM_WIND_TC", 2.0, F, "s; gust correlation time"),
+    _p("SIM_POS_NOISE", 0.005, F, "m; std dev of reported position noise"),
+    _p("SIM_VEL_NOISE", 0.01, F, "m/s; std dev of reported velocity noise"),
+    _p("SIM_BIAS_Z", 0.0, F, "m; bias added to reported altitude (up-positive)"),
+    # --- fault injection ---
+    _p("SIM_LOSS_PCT", 0.0, F, "%; packet loss, each direction"),
+    _p("SIM_LAT_MS", 0.0, F, "ms; added latency on outgoing messages"),
+    _p("SIM_JIT_MS", 0.0, F, "ms; extra uniform random latency 0..J on outgoing (order kept)"),
+    _p("SIM_LINK_DROP_S", 0.0, F, "s; writing T>0 drops all traffic for T s, then resets to 0"),
+    _p("SIM_TELEM_FRZ", 0, I8, "1: telemetry values frozen at their current values"),
+)
+
+PARAM_INDEX: dict[str, int] = {d.name: i for i, d in enumerate(PARAM_DEFS)}
+PARAM_BY_NAME: dict[str, ParamDef] = {d.name: d for d in PARAM_DEFS}
+
+
+class ParamError(ValueError):
+    """A parameter name or value that cannot be used."""
+
+
+def coerce(d: ParamDef, value: float) -> float:
+    """Value as stored for this parameter's type: integers rounded and clamped to range."""
+    if not math.isfinite(value):
+        raise ParamError(f"{d.name}: value must be finite, got {value}")
+    if d.ptype == ParamType.REAL32:
+        return float(value)
+    lo, hi = _INT_RANGE[d.ptype]
+    return float(min(max(round(value), lo), hi))
+
+
+class ParamStore:
+    """Values of one vehicle's parameters; persisted as JSON when a path is given.
+
+    The file holds only values that differ from the defaults (like ArduPilot's eeprom), so a
+    new default reaches old state directories.
+    """
+
+    def __init__(self, defaults: dict[str, float] | None = None, path: Path | None = None) -> None:
+        self.path = path
+        self._defaults = {d.name: d.default for d in PARAM_DEFS}
+        for k, v in (defaults or {}).items():
+            self._defaults[k] = coerce(self._def(k), v)
+        self._values = dict(self._defaults)
+        self.version = 0
+        """Incremented on every change, so users can cache derived values."""
+        self.dirty = False
+
+    @staticmethod
+    def _def(name: str) -> ParamDef:
+        try:
+            return PARAM_BY_NAME[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    def __len__(self) -> int:
+        return len(PARAM_DEFS)
+
+    def __iter__(self) -> Iterator[tuple[int, ParamDef, float]]:
+        for i, d in enumerate(PARAM_DEFS):
+            yield i, d, self._values[d.name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in PARAM_BY_NAME
+
+    def get(self, name: str) -> float:
+        self._def(name)
+        return self._values[name]
+
+    def set(self, name: str, value: float) -> float:
+        """Set and return the stored value; raises ParamError for unknown names or NaN/inf."""
+        v = coerce(self._def(name), value)
+        if self._values[name] != v:
+            self._values[name] = v
+            self.version += 1
+            self.dirty = True
+        return v
+
+    def load(self) -> None:
+        """Read saved values; a missing file is a fresh vehicle, a corrupt one is an error."""
+        if self.path is None or not self.path.exists():
+            return
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            raise ParamError(f"cannot read parameter file {self.path}: {e}") from e
+        if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+            raise ParamError(f"parameter file {self.path} has no 'params' table")
+        for k, v in data["params"].items():
+            if k in PARAM_BY_NAME and isinstance(v, int | float):
+                self._values[k] = coerce(PARAM_BY_NAME[k], float(v))
+        self.version += 1
+
+    def save(self) -> None:
+        """Atomically write values that differ from the defaults (temp file, fsync, replace)."""
+        if self.path is None:
+            self.dirty = False
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        changed = {k: v for k, v in self._values.items() if v != self._defaults[k]}
+        payload = json.dumps({"format": 1, "params": changed}, indent=1, sort_keys=True)
+        fd, tmp = tempfile.mkstemp(prefix=".params.", dir=self.path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(payload)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        self.dirty = False
