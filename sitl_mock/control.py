@@ -160,6 +160,8 @@ class PosVelController:
             vmin, vmax = self._speed_limits(lim, i)
             amax = lim.accel_z_m_s2 if i == 2 else lim.accel_xy_m_s2
             kp_pos = g.kp_pos_z if i == 2 else g.kp_pos_xy
+            v_prev = self.v_ref[i]
+            ff = accel_ff[i]
             if pos_target is not None and vel_target is None:
                 v_des = _clamp(kp_pos * (pos_target[i] - pos[i]), vmin, vmax)
                 # stop-distance limit: never ask for more speed than we can shed before p*
@@ -169,6 +171,7 @@ class PosVelController:
                 self.v_ref[i] = _slew(self.v_ref[i], v_des, amax, dt)
                 self.p_ref[i] = pos[i]
                 p_err = 0.0
+                ff += (self.v_ref[i] - v_prev) / dt  # shaped-trajectory acceleration
             elif pos_target is not None and vel_target is not None:
                 self.v_ref[i] = vel_target[i]
                 self.p_ref[i] = pos_target[i]
@@ -178,9 +181,10 @@ class PosVelController:
                 self.v_ref[i] = _slew(self.v_ref[i], v_des, amax, dt)
                 self.p_ref[i] += self.v_ref[i] * dt
                 p_err = self.p_ref[i] - pos[i]
+                ff += (self.v_ref[i] - v_prev) / dt
             kp_v = g.kp_vel_z if i == 2 else g.kp_vel_xy
             ki_v = g.ki_vel_z if i == 2 else g.ki_vel_xy
             v_err = self.v_ref[i] + kp_pos * p_err - vel[i]
             self.i_term[i] = _clamp(self.i_term[i] + ki_v * v_err * dt, -g.i_max_m_s2, g.i_max_m_s2)
-            out[i] = accel_ff[i] + kp_v * v_err + self.i_term[i]
+            out[i] = ff + kp_v * v_err + self.i_term[i]
         return (out[0], out[1], out[2])

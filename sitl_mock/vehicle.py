@@ -901,24 +901,26 @@ class Vehicle:
     # ------------------------------------------------------------------ telemetry
     def telemetry(self) -> Telemetry:
         """The vehicle's reported state; constant values (but live time) while SIM_TELEM_FRZ."""
-        if self._tm_cache is not None and self._tm_cache[0] == self.time_s:
-            return self._tm_cache[1]
         ms = int(self.time_s * 1000.0)
-        if self.params.get("SIM_TELEM_FRZ") and self._frozen is not None:
+        freeze = bool(self.params.get("SIM_TELEM_FRZ"))
+        if freeze and self._frozen is not None:
             return replace(self._frozen, time_boot_ms=ms)
-        d = self.derived
-        pos, vel = physics.measure(self.state, d.sensor, self.rng_sensor)
-        s = self.state
-        tm = Telemetry(
-            time_boot_ms=ms,
-            pos_ned_m=pos,
-            vel_ned_m_s=vel,
-            roll_rad=s.roll_rad,
-            pitch_rad=s.pitch_rad,
-            yaw_rad=s.yaw_rad,
-            thrust_frac=s.thrust_n / d.phys.thrust_max_n,
-            rpm=physics.omega_from_thrust(s.thrust_n, d.phys.k_f) / physics.RPM_TO_RAD_S,
-        )
-        self._frozen = tm if self.params.get("SIM_TELEM_FRZ") else None
-        self._tm_cache = (self.time_s, tm)
+        if self._tm_cache is not None and self._tm_cache[0] == self.time_s:
+            tm = self._tm_cache[1]  # one sensor sample per step, shared by all messages
+        else:
+            d = self.derived
+            pos, vel = physics.measure(self.state, d.sensor, self.rng_sensor)
+            s = self.state
+            tm = Telemetry(
+                time_boot_ms=ms,
+                pos_ned_m=pos,
+                vel_ned_m_s=vel,
+                roll_rad=s.roll_rad,
+                pitch_rad=s.pitch_rad,
+                yaw_rad=s.yaw_rad,
+                thrust_frac=s.thrust_n / d.phys.thrust_max_n,
+                rpm=physics.omega_from_thrust(s.thrust_n, d.phys.k_f) / physics.RPM_TO_RAD_S,
+            )
+            self._tm_cache = (self.time_s, tm)
+        self._frozen = tm if freeze else None
         return tm
