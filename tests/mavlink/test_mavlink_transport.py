@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Iterator
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as dialect
@@ -31,7 +32,7 @@ def _read_until(transport: TcpClientTransport | UdpTransport, n: int, timeout_s:
 
 
 @pytest.fixture
-def listener() -> socket.socket:
+def listener() -> Iterator[socket.socket]:
     srv = socket.create_server(("127.0.0.1", 0))
     srv.settimeout(2.0)
     yield srv
