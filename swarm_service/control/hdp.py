@@ -1,0 +1,224 @@
+"""Online learners of the discrete HDP-DLQR family, all built on the QR-RLS of eqs. (23)-(34).
+
+``HdpPaperLearner`` (``rls-paper``)
+    Algorithm 2 as printed: per sample, the HDP target of step 16
+    ``d = ξᵀ Q ξ + uᵀ R u + γ ξ+ᵀ P ξ+``, one QR-RLS update of the critic ``θ`` (steps 17-20),
+    ``P`` from ``θ`` (step 21) and the gain of step 22 — a new candidate after every sample.
+    It is kept for comparison; on our problems it stalls or diverges (see ``swarm reproduce``):
+    HDP is value iteration, whose rate is set by the closed-loop poles (thousands of samples
+    for the paper's 37 s time constant), the forgetting factor μ = 0.9142 keeps an effective
+    window of ~12 samples for 10 unknowns, and the target moves with every sample.
+
+``QPILearner`` (``rls``, what the agents fly)
+    A model-free Q-function policy iteration whose critic is the same QR-RLS.  For the policy
+    ``u = -K ξ`` the Q-function ``Q_K(ξ, u) = [ξ; u]ᵀ H [ξ; u]`` obeys, for *any* applied ``u``
+    (off-policy), ``[ξ; u]ᵀ H [ξ; u] - γ [ξ+; -K ξ+]ᵀ H [ξ+; -K ξ+] = ξᵀ Q ξ + uᵀ R u``: linear in
+    ``θ = vech(H)``, so the QR-RLS estimates ``H`` from the regressor
+    ``kron([ξ; u]) - γ kron([ξ+; -K ξ+])`` and the target ``r``.  Policy improvement is
+    ``K+ = H_uu⁻¹ H_uξ`` (a triangular-free 1x1 / small solve).  What differs from the paper and
+    why: (1) the critic is a Q-function, so the update needs no model and converges like
+    Newton's method (policy iteration) instead of value iteration; (2) a warm-up and a minimum
+    number of samples per policy before a candidate is proposed; (3) μ in 0.98-0.995;
+    (4) a window of recent samples is replayed through a fresh QR-RLS when a new policy is
+    accepted (the data are off-policy, so they stay valid); (5) candidates pass the guard of
+    :mod:`swarm_service.control.guard` (finite, PD, stabilising for the nominal model, trust
+    region) before they are used.  The nominal model is used only by that guard.
+
+Both learners see samples ``(ξ_k, u_k, ξ̃_{k+1})`` where ``ξ̃_{k+1}`` is the regulated successor
+(:meth:`swarm_service.control.models.Problem.regulated_successor`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm_service.control.linalg import Array, P_of_theta, n_quad, quad_basis, sym, theta_of_P
+from swarm_service.control.qr_rls import QRRLS
+from swarm_service.control.riccati import dlqr_gain
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A proposed gain with the critic it came from."""
+
+    K: Array
+    P: Array
+    theta: Array
+    samples: int
+    """Samples the learner had seen when it proposed this candidate."""
+    info: dict[str, float] = field(default_factory=dict)
+
+
+class HdpPaperLearner:
+    """Algorithm 2 (RLSμ-QR-HDP-DLQR) as printed: a candidate after every sample."""
+
+    kind = "rls-paper"
+
+    def __init__(self, Ad: Array, Bd: Array, Qd: Array, Rd: Array, K0: Array,
+                 P0: Array | None = None, mu: float = 0.9142, gamma: float = 1.0,
+                 delta: float = 1e-3) -> None:
+        self.Ad, self.Bd, self.Qd, self.Rd = Ad, Bd, Qd, Rd
+        self.n = Ad.shape[0]
+        self.gamma = gamma
+        self.K = np.array(K0, dtype=np.float64)
+        self.P = sym(np.array(P0 if P0 is not None else np.eye(self.n), dtype=np.float64))
+        self.rls = QRRLS(n_quad(self.n), mu, delta)
+        self.rls.reset(theta_of_P(self.P).tolist())
+        self.samples = 0
+
+    def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None:
+        """Steps 15-22 for one sample; returns the new candidate (or None if θ is undefined)."""
+        xbar = quad_basis(xi)  # step 15
+        d = float(xi @ self.Qd @ xi + u @ self.Rd @ u
+                  + self.gamma * xi_next @ self.P @ xi_next)  # step 16
+        self.rls.update(xbar.tolist(), d)  # steps 17-19
+        self.samples += 1
+        theta = np.array(self.rls.theta())  # step 20
+        if not np.all(np.isfinite(theta)):
+            return None
+        P = P_of_theta(theta, self.n)  # step 21
+        K = dlqr_gain(self.Ad, self.Bd, self.Rd, P, self.gamma)  # step 22
+        return Candidate(K, P, theta, self.samples)
+
+    def accept(self, c: Candidate) -> None:
+        """Use the candidate: its P becomes the HDP target's P, its K the policy."""
+        self.P, self.K = c.P, c.K
+
+    def reject(self, c: Candidate) -> None:
+        """Keep the previous gain; the critic keeps learning (the paper has no rejection)."""
+        self.P = c.P
+
+
+@dataclass
+class QPIConfig:
+    """Parameters of :class:`QPILearner` (all named, all in samples unless stated)."""
+
+    mu: float = 0.99
+    warmup: int = 40
+    """Samples before the first candidate."""
+    min_samples_per_policy: int = 20
+    """New samples streamed under a policy before its improvement is proposed (the replayed
+    window comes on top of these)."""
+    window: int = 120
+    """Recent samples kept and replayed when a new policy is accepted."""
+    delta: float = 1e-16
+    """Prior weight ``Φ_0 = δ I``: tiny, because the regressor differences are small (O(Ts))."""
+    min_change: float = 1e-4
+    """Relative gain change below which no candidate is proposed (converged)."""
+    gamma: float = 1.0
+
+
+class QPILearner:
+    """Q-function policy iteration with a QR-RLS critic (the converging learner, ``rls``)."""
+
+    kind = "rls"
+
+    def __init__(self, Qd: Array, Rd: Array, K0: Array, cfg: QPIConfig | None = None) -> None:
+        self.cfg = cfg or QPIConfig()
+        self.Qd, self.Rd = np.asarray(Qd, float), np.asarray(Rd, float)
+        self.n = self.Qd.shape[0]
+        self.m = self.Rd.shape[0]
+        self.K = np.array(K0, dtype=np.float64).reshape(self.m, self.n)
+        self.nz = self.n + self.m
+        self.rls = QRRLS(n_quad(self.nz), self.cfg.mu, self.cfg.delta)
+        self.buf: deque[tuple[Array, Array, Array]] = deque(maxlen=self.cfg.window)
+        self.samples = 0
+        self.since_policy = 0
+        self.iterations = 0
+        self._pending: Candidate | None = None
+
+    def _regressor(self, xi: Array, u: Array, xi_next: Array) -> tuple[list[float], float]:
+        z = np.concatenate([xi, u])
+        z_next = np.concatenate([xi_next, -self.K @ xi_next])
+        phi = quad_basis(z) - self.cfg.gamma * quad_basis(z_next)
+        r = float(xi @ self.Qd @ xi + u @ self.Rd @ u)
+        return phi.tolist(), r
+
+    def _feed(self, xi: Array, u: Array, xi_next: Array) -> None:
+        phi, r = self._regressor(xi, u, xi_next)
+        self.rls.update(phi, r)
+
+    def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None:
+        """Stream one sample; returns a candidate when the current policy is evaluated."""
+        xi, u, xi_next = (np.asarray(a, float).reshape(-1) for a in (xi, u, xi_next))
+        self.buf.append((xi, u, xi_next))
+        self._feed(xi, u, xi_next)
+        self.samples += 1
+        self.since_policy += 1
+        if self.samples < self.cfg.warmup or self.since_policy < self.cfg.min_samples_per_policy:
+            return None
+        return self._propose()
+
+    def _propose(self) -> Candidate | None:
+        theta = np.array(self.rls.theta())
+        if not np.all(np.isfinite(theta)):
+            return None
+        H = P_of_theta(theta, self.nz)
+        Hxx, Hux, Huu = H[: self.n, : self.n], H[self.n :, : self.n], H[self.n :, self.n :]
+        try:
+            K_new = np.linalg.solve(Huu, Hux)
+        except np.linalg.LinAlgError:
+            return None
+        # Value of the evaluated policy: P_K = [I; -K]ᵀ H [I; -K].
+        T = np.vstack([np.eye(self.n), -self.K])
+        P = sym(T.T @ H @ T)
+        change = float(np.linalg.norm(K_new - self.K) / max(float(np.linalg.norm(self.K)), 1e-12))
+        if change < self.cfg.min_change:
+            return None
+        c = Candidate(K_new, P, theta, self.samples,
+                      {"change": change, "huu": float(np.min(np.linalg.eigvalsh(sym(Huu)))),
+                       "hxx_min_eig": float(np.min(np.linalg.eigvalsh(sym(Hxx))))})
+        self._pending = c
+        return c
+
+    def accept(self, c: Candidate) -> None:
+        """Switch to the candidate's policy and re-evaluate it on the recent window."""
+        self.K = np.array(c.K)
+        self.iterations += 1
+        self.rls.reset(c.theta.tolist())  # tiny prior, centred on the last critic
+        self.since_policy = 0
+        for xi, u, xi_next in self.buf:
+            self._feed(xi, u, xi_next)
+
+    def reject(self, c: Candidate) -> None:
+        """Keep the current policy and keep evaluating it; the next proposal waits a while."""
+        self.since_policy = max(0, self.since_policy - self.cfg.min_samples_per_policy // 2)
+
+    def value_matrix(self) -> Array | None:
+        """``P_K`` of the current policy from the current critic, or None when unexcited."""
+        theta = np.array(self.rls.theta())
+        if not np.all(np.isfinite(theta)):
+            return None
+        H = P_of_theta(theta, self.nz)
+        T = np.vstack([np.eye(self.n), -self.K])
+        return sym(T.T @ H @ T)
+
+    def state(self) -> dict[str, Any]:
+        """JSON-able learner state for the gain store (gain, critic, counters)."""
+        return {"kind": self.kind, "K": self.K.tolist(), "rls": self.rls.state(),
+                "samples": self.samples, "iterations": self.iterations}
+
+    def restore(self, s: dict[str, Any]) -> None:
+        """Resume from :meth:`state` output (shapes are checked)."""
+        K = np.array(s["K"], dtype=np.float64).reshape(self.m, self.n)
+        if not np.all(np.isfinite(K)):
+            raise ValueError("stored gain is not finite")
+        self.K = K
+        self.rls = QRRLS.from_state(s["rls"])
+        self.samples = int(s.get("samples", 0))
+        self.iterations = int(s.get("iterations", 0))
+        self.since_policy = 0
+
+
+def lyapunov_value(Ad: Array, Bd: Array, Qd: Array, Rd: Array, K: Array,
+                   gamma: float = 1.0) -> Array:
+    """``P_K`` solving ``P = Q + Kᵀ R K + γ (A - B K)ᵀ P (A - B K)`` (for initialising critics)."""
+    import scipy.linalg as sla
+
+    Ak = math.sqrt(gamma) * (Ad - Bd @ K)
+    return sym(sla.solve_discrete_lyapunov(Ak.T, Qd + K.T @ Rd @ K))
