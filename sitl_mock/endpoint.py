@@ -99,6 +99,7 @@ class LinkStats:
     tx_dropped: int = 0
     tx_skipped_v1: int = 0
     parser_resets: int = 0
+    handler_errors: int = 0
 
 
 def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
@@ -106,13 +107,14 @@ def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
     id does not fit MAVLink 1)."""
     if v2:
         return bytes(msg.pack(mav))
-    base = _V1_BASE_LEN.get(msg.id)
-    if base is None or msg.id > 255:
+    msg_id = msg.get_msgId()  # not ``msg.id``: RAW_IMU and BATTERY_STATUS have a field "id"
+    base = _V1_BASE_LEN.get(msg_id)
+    if base is None or msg_id > 255:
         return None
     full = msg.pack(mav, force_mavlink1=True)
     payload = bytes(full[6 : 6 + full[1]])[:base]
     header = struct.pack(
-        "<BBBBBB", 0xFE, len(payload), mav.seq, mav.srcSystem, mav.srcComponent, msg.id
+        "<BBBBBB", 0xFE, len(payload), mav.seq, mav.srcSystem, mav.srcComponent, msg_id
     )
     crc = apm.x25crc(header[1:] + payload)
     crc.accumulate(struct.pack("B", msg.crc_extra))
@@ -164,6 +166,7 @@ class VehicleEndpoint:
         """SYSID_THISMAV as read at boot; like ArduPilot, a change takes effect on restart."""
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, instance, 7]))
         self.link_drop_until_s = -1.0
+        self._deferred: list[Any] = []
         self.boot_unix_us = 0
         self.dispatch: dict[str, Callable[[Link, Any], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -248,7 +251,7 @@ class VehicleEndpoint:
             handler(link, msg)
         except (ValueError, OverflowError, struct.error, TypeError):
             # a field that our handler cannot use (e.g. an int conversion of inf): drop it
-            link.stats.rx_bad += 1
+            link.stats.handler_errors += 1
 
     def _for_us(self, msg: Any, component: bool = True) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -604,12 +607,7 @@ class VehicleEndpoint:
         if msg.tc1 != 0:
             return
         now_ns = int(self.now_s * 1e9)
-        self.send(
-            link,
-            apm.MAVLink_timesync_message(
-                now_ns, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()
-            ),
-        )
+        self.send(link, apm.MAVLink_timesync_message(max(now_ns, 1), msg.ts1))
 
     def _on_mission_request_list(self, link: Link, msg: Any) -> None:
         if self._for_us(msg):
@@ -680,6 +678,7 @@ class VehicleEndpoint:
         )
         result = self.command(link, msg.command, params, None)
         self.ack(link, msg, msg.command, result)
+        self._send_deferred(link)
 
     def _on_command_int(self, link: Link, msg: Any) -> None:
         if not self._for_us(msg):
@@ -687,9 +686,18 @@ class VehicleEndpoint:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
         result = self.command(link, msg.command, params, msg.frame)
         self.ack(link, msg, msg.command, result)
+        self._send_deferred(link)
+
+    def _send_deferred(self, link: Link) -> None:
+        while self._deferred:
+            self.send(link, self._deferred.pop(0))
 
     def command(self, link: Link, cmd: int, p: tuple[float, ...], frame: int | None) -> Result:
-        """Run a MAV_CMD; ``frame`` is None for COMMAND_LONG."""
+        """Run a MAV_CMD; ``frame`` is None for COMMAND_LONG.
+
+        Requested messages go out after the COMMAND_ACK (ArduPilot queues them with
+        ``send_message`` and sends the ACK first); MESSAGE_INTERVAL goes out before it.
+        """
         v = self.vehicle
         if cmd == apm.MAV_CMD_COMPONENT_ARM_DISARM:
             return v.command_arm_disarm(p[0], p[1])
@@ -724,14 +732,14 @@ class VehicleEndpoint:
             m = self.build(int(p[0]))
             if m is None:
                 return Result.FAILED
-            self.send(link, m)
+            self._deferred.append(m)
             return Result.ACCEPTED
         if cmd == apm.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             if p[0] == 1.0:
-                self.send(link, self.autopilot_version())
+                self._deferred.append(self.autopilot_version())
             return Result.ACCEPTED
         if cmd == apm.MAV_CMD_GET_HOME_POSITION:
-            self.send(link, self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
+            self._deferred.append(self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
             return Result.ACCEPTED
         if cmd == apm.MAV_CMD_REQUEST_PROTOCOL_VERSION:
             return Result.UNSUPPORTED
