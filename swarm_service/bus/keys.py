@@ -86,7 +86,7 @@ class SwarmKeys:
     def key(self, agent: str, channel: Channel) -> str:
         """``swarm/<swarm>/<agent>/<channel>`` for one agent."""
         validate_name("agent", agent)
-        return f"{self.prefix}/{agent}/{channel.value}"
+        return f"{self.prefix}/{agent}/{Channel(channel).value}"
 
     def alive(self, agent: str) -> str:
         """Liveliness token key of one agent: ``swarm/<swarm>/<agent>/alive``."""

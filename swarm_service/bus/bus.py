@@ -1,0 +1,700 @@
+"""The agent-facing bus: :class:`AgentBus` for one drone's controller and :class:`SwarmWatcher`
+for the monitor.  No zenoh type crosses this API; zenoh is imported when a bus is opened.
+
+Receive rules (applied by :class:`Inbox`, shared by both, pure apart from its lock and clock):
+
+1. the key must be ``swarm/<swarm>/<agent>/<state|telemetry|gain|cmd>`` (else ``bad_key``),
+   and a DELETE sample on a data key is ``not_put``;
+2. the payload must decode as the kind the key carries (codec reasons: ``malformed``,
+   ``bad_version``, ``wrong_kind``, ``non_finite``, ``too_large``);
+3. the envelope's sender must be a configured member (for ``cmd``: a member or an operator;
+   else ``unknown_sender``), must not be this process's own id arriving from the network
+   (``own_id``: a second process runs under our name), and for state/telemetry/gain must equal
+   the key's agent segment (``sender_mismatch``: one agent publishing another's state, or a
+   replay of another agent's payload on its key);
+4. sequence numbers are strictly increasing per (sender, kind): equal is ``duplicate``, lower is
+   ``out_of_order`` (a replay or a reordering).  **Restart rule**: a lower number is accepted
+   as a sender restart only (a) for the first sample of each kind after the sender's liveliness
+   token was (re-)declared, or (b) if ``restart_silence_s`` is set and nothing of that kind was
+   accepted from the sender for at least that long on the receive clock.  Besides, publishers
+   start each kind's sequence at their wall clock in microseconds, so a restarted sender's
+   numbers normally continue upwards and need no reset at all; the rules above cover a clock
+   stepped backwards.
+
+Accepted state samples go to a latest-value table (one entry per sender, no backlog) stamped
+with the receive time on the injected monotonic clock; :meth:`AgentBus.latest` is a lock-free
+dict read.  Staleness is for the caller to judge from the returned age.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from contextlib import ExitStack
+from dataclasses import dataclass
+from enum import StrEnum
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, cast
+
+from swarm_service.bus.codec import (
+    Body,
+    Command,
+    GainEvent,
+    JsonValue,
+    Kind,
+    Message,
+    PayloadError,
+    State,
+    Telemetry,
+    decode,
+    encode,
+)
+from swarm_service.bus.keys import ALIVE_SEGMENT, Channel, SwarmKeys, validate_name
+from swarm_service.bus.session import BusConfig, BusError, open_session
+from swarm_service.errors import ConfigError
+
+if TYPE_CHECKING:
+    import zenoh
+
+Clock = Callable[[], float]
+
+
+class DropReason(StrEnum):
+    """Why a received sample was dropped (codec reasons first, then bus rules)."""
+
+    MALFORMED = "malformed"
+    BAD_VERSION = "bad_version"
+    WRONG_KIND = "wrong_kind"
+    NON_FINITE = "non_finite"
+    TOO_LARGE = "too_large"
+    BAD_KEY = "bad_key"
+    NOT_PUT = "not_put"
+    UNKNOWN_SENDER = "unknown_sender"
+    SENDER_MISMATCH = "sender_mismatch"
+    OWN_ID = "own_id"
+    DUPLICATE = "duplicate"
+    OUT_OF_ORDER = "out_of_order"
+    QUEUE_OVERFLOW = "queue_overflow"
+    """Watcher/command queue full: the oldest entry was discarded."""
+    INTERNAL_ERROR = "internal_error"
+    """A bug in a receive handler; counted so that it shows, never raised on zenoh's thread."""
+
+
+_CHANNEL_KIND = {
+    Channel.STATE.value: Kind.STATE,
+    Channel.TELEMETRY.value: Kind.TELEMETRY,
+    Channel.GAIN.value: Kind.GAIN,
+    Channel.CMD.value: Kind.COMMAND,
+}
+_KIND_NAME = {Kind.STATE: "state", Kind.TELEMETRY: "telemetry", Kind.GAIN: "gain",
+              Kind.COMMAND: "cmd"}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MembershipEvent:
+    """A member's liveliness token appeared (``joined``) or disappeared."""
+
+    agent: str
+    joined: bool
+    at_s: float
+    """Receive time on the bus's monotonic clock [s]."""
+
+
+@dataclass(frozen=True)
+class BusCounters:
+    """A snapshot of a bus's counters."""
+
+    accepted: Mapping[str, int]
+    """Accepted samples by kind (``state``, ``telemetry``, ``gain``, ``cmd``)."""
+    dropped: Mapping[str, int]
+    """Dropped samples by :class:`DropReason` value (every reason present, zeros included)."""
+    published: Mapping[str, int]
+    """Samples this bus published, by kind."""
+    joins: int
+    leaves: int
+    sequence_resets: int
+    """Lower sequence numbers accepted under the restart rule."""
+
+    def as_dict(self) -> dict[str, int]:
+        """Flat ``{"accepted.state": n, "dropped.malformed": n, ...}`` (for Prometheus)."""
+        out = {f"accepted.{k}": v for k, v in self.accepted.items()}
+        out.update({f"dropped.{k}": v for k, v in self.dropped.items()})
+        out.update({f"published.{k}": v for k, v in self.published.items()})
+        out.update(joins=self.joins, leaves=self.leaves, sequence_resets=self.sequence_resets)
+        return out
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+
+class Inbox:
+    """Validation, sequence tracking, latest-value tables, liveliness and counters.
+
+    Thread-safe: zenoh calls :meth:`on_sample` / :meth:`on_liveliness` on its own threads.
+    Writers serialise on one lock; :meth:`latest_state` reads a dict without taking it.
+    """
+
+    def __init__(
+        self,
+        keys: SwarmKeys,
+        *,
+        self_id: str,
+        members: frozenset[str],
+        operators: frozenset[str],
+        clock: Clock,
+        restart_silence_s: float | None = None,
+    ) -> None:
+        self.keys = keys
+        self.self_id = self_id
+        self.members = members
+        self.operators = operators
+        self._clock = clock
+        self._restart_silence_s = restart_silence_s
+        # Re-entrant: wait_for() predicates run under this lock and may read counters().
+        self._lock = threading.RLock()
+        self.changed = threading.Condition(self._lock)
+        self._last_seq: dict[tuple[str, Kind], tuple[int, float]] = {}
+        self._armed: set[tuple[str, Kind]] = set()
+        self._latest: dict[tuple[str, Kind], tuple[Message[Body], float]] = {}
+        self._alive: frozenset[str] = frozenset()
+        self._events: deque[MembershipEvent] = deque(maxlen=256)
+        self._accepted = dict.fromkeys(_KIND_NAME.values(), 0)
+        self._dropped = dict.fromkeys((r.value for r in DropReason), 0)
+        self._joins = 0
+        self._leaves = 0
+        self._resets = 0
+
+    # ----------------------------------------------------------------- receive (zenoh threads)
+
+    def drop(self, reason: DropReason) -> None:
+        with self._lock:
+            self._dropped[reason.value] += 1
+            self.changed.notify_all()
+
+    def on_sample(self, key: str, payload: bytes, is_put: bool = True) -> Message[Body] | None:
+        """Validate one sample; return the accepted message or ``None`` (dropped, counted)."""
+        try:
+            return self._on_sample(key, payload, is_put)
+        except Exception:  # a bug here must not kill zenoh's callback thread; it is counted
+            self.drop(DropReason.INTERNAL_ERROR)
+            return None
+
+    def _on_sample(self, key: str, payload: bytes, is_put: bool) -> Message[Body] | None:
+        parsed = self.keys.parse(key)
+        kind = None if parsed is None else _CHANNEL_KIND.get(parsed[1])
+        if parsed is None or kind is None:
+            self.drop(DropReason.BAD_KEY)
+            return None
+        key_agent = parsed[0]
+        if not is_put:
+            self.drop(DropReason.NOT_PUT)
+            return None
+        try:
+            msg = decode(payload, kind)
+        except PayloadError as e:
+            self.drop(DropReason(e.reason.value))
+            return None
+        sender = msg.sender
+        if kind is Kind.COMMAND:
+            if key_agent != self.self_id:
+                self.drop(DropReason.BAD_KEY)
+                return None
+            allowed = sender in self.members or sender in self.operators
+        else:
+            allowed = sender in self.members
+        if not allowed:
+            self.drop(DropReason.UNKNOWN_SENDER)
+            return None
+        if sender == self.self_id:
+            self.drop(DropReason.OWN_ID)
+            return None
+        if kind is not Kind.COMMAND and key_agent != sender:
+            self.drop(DropReason.SENDER_MISMATCH)
+            return None
+        now = self._clock()
+        with self._lock:
+            slot = (sender, kind)
+            last = self._last_seq.get(slot)
+            if last is not None and msg.seq <= last[0]:
+                silent = (
+                    self._restart_silence_s is not None and now - last[1] >= self._restart_silence_s
+                )
+                if slot in self._armed or silent:
+                    self._resets += 1
+                else:
+                    self.drop(
+                        DropReason.DUPLICATE if msg.seq == last[0] else DropReason.OUT_OF_ORDER
+                    )
+                    return None
+            self._armed.discard(slot)
+            self._last_seq[slot] = (msg.seq, now)
+            if kind is Kind.STATE or kind is Kind.TELEMETRY:
+                # One dict store: readers see the old or the new tuple, never a mix.
+                self._latest[slot] = (msg, now)
+            self._accepted[_KIND_NAME[kind]] += 1
+            self.changed.notify_all()
+        return msg
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        """Track a liveliness token PUT (``alive``) or DELETE."""
+        try:
+            self._on_liveliness(key, alive)
+        except Exception:  # see on_sample
+            self.drop(DropReason.INTERNAL_ERROR)
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        parsed = self.keys.parse(key)
+        if parsed is None or parsed[1] != ALIVE_SEGMENT:
+            self.drop(DropReason.BAD_KEY)
+            return
+        agent = parsed[0]
+        if agent not in self.members and agent not in self.operators:
+            self.drop(DropReason.UNKNOWN_SENDER)
+            return
+        now = self._clock()
+        with self._lock:
+            if alive:
+                # (Re-)declared token: the sender may have restarted; allow one reset per kind.
+                self._armed.update((agent, k) for k in Kind)
+            if agent in self.members and agent != self.self_id:
+                was = agent in self._alive
+                if alive and not was:
+                    self._alive = self._alive | {agent}
+                    self._joins += 1
+                    self._events.append(MembershipEvent(agent, True, now))
+                elif not alive and was:
+                    self._alive = self._alive - {agent}
+                    self._leaves += 1
+                    self._events.append(MembershipEvent(agent, False, now))
+            self.changed.notify_all()
+
+    # ------------------------------------------------------------------- reads (any thread)
+
+    def latest(self, sender: str, kind: Kind) -> tuple[Message[Body], float] | None:
+        """Latest accepted message of ``kind`` from ``sender`` and its age [s], or ``None``."""
+        entry = self._latest.get((sender, kind))  # lock-free: one atomic dict read
+        if entry is None:
+            return None
+        msg, received_at = entry
+        return msg, self._clock() - received_at
+
+    def alive(self) -> frozenset[str]:
+        """Members (other than this process) whose liveliness token is present."""
+        return self._alive
+
+    def take_membership_events(self) -> list[MembershipEvent]:
+        with self._lock:
+            out = list(self._events)
+            self._events.clear()
+        return out
+
+    def counters(self, published: Mapping[str, int]) -> BusCounters:
+        with self._lock:
+            return BusCounters(
+                accepted=MappingProxyType(dict(self._accepted)),
+                dropped=MappingProxyType(dict(self._dropped)),
+                published=MappingProxyType(dict(published)),
+                joins=self._joins,
+                leaves=self._leaves,
+                sequence_resets=self._resets,
+            )
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait (real time, bounded) until ``predicate()`` holds; re-checked on every accepted
+        or dropped sample and membership change.  Returns the predicate's last value."""
+        with self.changed:
+            return self.changed.wait_for(predicate, timeout=timeout_s)
+
+
+class _Publishing:
+    """Per-kind sequence counters and publishers of one sender."""
+
+    def __init__(self, sender: str, wall_clock: Clock) -> None:
+        self.sender = sender
+        self._wall_clock = wall_clock
+        base = int(wall_clock() * 1e6)  # µs since the epoch: survives restarts upwards
+        self._seq = {k: itertools.count(base) for k in Kind}
+        self.published = dict.fromkeys(_KIND_NAME.values(), 0)
+
+    def payload(self, body: Body, kind: Kind) -> bytes:
+        seq = next(self._seq[kind])
+        data = encode(body, sender=self.sender, seq=seq, sent_at_s=self._wall_clock())
+        return data
+
+    def count(self, kind: Kind) -> None:
+        self.published[_KIND_NAME[kind]] += 1
+
+
+def _put(publisher: Any, data: bytes, what: str) -> None:
+    import zenoh
+
+    try:
+        publisher.put(data)
+    except zenoh.ZError as e:
+        raise BusError(f"publishing {what} failed: {e}") from None
+
+
+def _names(what: str, names: Iterable[str]) -> frozenset[str]:
+    return frozenset(validate_name(what, n) for n in names)
+
+
+class _BusBase:
+    def __init__(
+        self,
+        config: BusConfig,
+        *,
+        swarm: str,
+        self_id: str,
+        members: Iterable[str],
+        operators: Iterable[str],
+        clock: Clock,
+        wall_clock: Clock,
+        restart_silence_s: float | None,
+    ) -> None:
+        self.config = config
+        self.keys = SwarmKeys(swarm)
+        self.self_id = validate_name("agent", self_id)
+        member_set = _names("member", members)
+        operator_set = _names("operator", operators)
+        if member_set & operator_set:
+            raise ConfigError(
+                f"names are both member and operator: {sorted(member_set & operator_set)}"
+            )
+        if restart_silence_s is not None and not restart_silence_s > 0:
+            raise ConfigError(f"restart_silence_s must be > 0, got {restart_silence_s!r}")
+        self.inbox = Inbox(
+            self.keys,
+            self_id=self.self_id,
+            members=member_set,
+            operators=operator_set,
+            clock=clock,
+            restart_silence_s=restart_silence_s,
+        )
+        self._clock = clock
+        self._pub = _Publishing(self.self_id, wall_clock)
+        self._stack: ExitStack | None = None
+        self._session: zenoh.Session | None = None
+        self._keep: list[object] = []  # declared entities, kept referenced until close
+
+    # ----------------------------------------------------------------------- lifetime
+
+    def __enter__(self) -> _BusBase:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Open the session and declare everything; all or nothing."""
+        if self._stack is not None:
+            raise BusError("bus is already open")
+        stack = ExitStack()
+        try:
+            session = stack.enter_context(open_session(self.config))
+            self._session = session
+            self._declare(session)
+        except BaseException:
+            self._session = None
+            self._keep.clear()
+            stack.close()
+            raise
+        self._stack = stack
+
+    def close(self) -> None:
+        """Close the session (undeclares the token: peers see this agent leave)."""
+        stack, self._stack = self._stack, None
+        self._session = None
+        self._keep.clear()
+        if stack is not None:
+            stack.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._stack is not None
+
+    def _declare(self, session: zenoh.Session) -> None:
+        raise NotImplementedError
+
+    def _declare_common(self, session: zenoh.Session) -> None:
+        import zenoh
+
+        inbox = self.inbox
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            inbox.on_liveliness(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        try:
+            self._keep.append(session.liveliness().declare_token(self.keys.alive(self.self_id)))
+            self._keep.append(
+                session.liveliness().declare_subscriber(
+                    self.keys.all_alive(), on_alive, history=True
+                )
+            )
+        except zenoh.ZError as e:
+            raise BusError(f"declaring liveliness for {self.self_id!r} failed: {e}") from None
+
+    def _subscribe(
+        self, session: zenoh.Session, key: str, on_accept: Callable[[Message[Body]], None] | None
+    ) -> None:
+        import zenoh
+
+        inbox = self.inbox
+
+        def handler(sample: zenoh.Sample) -> None:
+            msg = inbox.on_sample(
+                str(sample.key_expr),
+                sample.payload.to_bytes(),
+                sample.kind == zenoh.SampleKind.PUT,
+            )
+            if msg is not None and on_accept is not None:
+                on_accept(msg)
+
+        try:
+            self._keep.append(
+                session.declare_subscriber(key, handler, allowed_origin=zenoh.Locality.REMOTE)
+            )
+        except zenoh.ZError as e:
+            raise BusError(f"subscribing to {key!r} failed: {e}") from None
+
+    def _publisher(self, session: zenoh.Session, key: str, express: bool) -> Any:
+        import zenoh
+
+        try:
+            pub = session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.DROP,
+                express=express,
+                allowed_destination=zenoh.Locality.REMOTE,
+            )
+        except zenoh.ZError as e:
+            raise BusError(f"declaring publisher {key!r} failed: {e}") from None
+        self._keep.append(pub)
+        return pub
+
+    # ----------------------------------------------------------------------- reads
+
+    def alive(self) -> frozenset[str]:
+        """Members (other than this process) whose liveliness token is present."""
+        return self.inbox.alive()
+
+    def take_membership_events(self) -> list[MembershipEvent]:
+        """Join/leave events since the last call (bounded to the last 256)."""
+        return self.inbox.take_membership_events()
+
+    def counters(self) -> BusCounters:
+        """A snapshot of all counters."""
+        return self.inbox.counters(self._pub.published)
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Block until ``predicate()`` (re-checked on every accepted or dropped sample and
+        membership change) or ``timeout_s`` real seconds; returns the predicate's value."""
+        return self.inbox.wait_for(predicate, timeout_s)
+
+
+class AgentBus(_BusBase):
+    """One agent's view of the swarm bus.
+
+    ``with AgentBus(cfg, swarm="alpha", agent_id="f1", members=["lead", "f1", "f2"]) as bus:``
+    declares ``swarm/alpha/f1/alive``, publishes under ``swarm/alpha/f1/...``, keeps the latest
+    state of every other member, and queues commands sent to ``swarm/alpha/f1/cmd`` by a member
+    or an operator.
+    """
+
+    def __init__(
+        self,
+        config: BusConfig,
+        *,
+        swarm: str,
+        agent_id: str,
+        members: Iterable[str],
+        operators: Iterable[str] = ("operator",),
+        clock: Clock = time.monotonic,
+        wall_clock: Clock = time.time,
+        restart_silence_s: float | None = None,
+        command_queue_len: int = 16,
+    ) -> None:
+        member_list = list(members)
+        super().__init__(
+            config,
+            swarm=swarm,
+            self_id=agent_id,
+            members=member_list,
+            operators=operators,
+            clock=clock,
+            wall_clock=wall_clock,
+            restart_silence_s=restart_silence_s,
+        )
+        if self.self_id not in self.inbox.members:
+            raise ConfigError(f"agent {agent_id!r} is not in the swarm's members {member_list}")
+        self.agent_id = self.self_id
+        self._commands: deque[Message[Command]] = deque()
+        self._command_queue_len = command_queue_len
+        self._cmd_lock = threading.Lock()
+        self._state_pub: Any = None
+        self._telemetry_pub: Any = None
+        self._gain_pub: Any = None
+
+    def __enter__(self) -> AgentBus:
+        self.open()
+        return self
+
+    def _declare(self, session: zenoh.Session) -> None:
+        k, me = self.keys, self.self_id
+        self._state_pub = self._publisher(session, k.key(me, Channel.STATE), express=True)
+        self._telemetry_pub = self._publisher(session, k.key(me, Channel.TELEMETRY), False)
+        self._gain_pub = self._publisher(session, k.key(me, Channel.GAIN), False)
+        self._subscribe(session, k.all_of(Channel.STATE), None)
+        self._subscribe(session, k.key(me, Channel.CMD), self._on_command)
+        self._declare_common(session)
+
+    def _on_command(self, msg: Message[Body]) -> None:
+        with self._cmd_lock:
+            if len(self._commands) >= self._command_queue_len:
+                self._commands.popleft()
+                self.inbox.drop(DropReason.QUEUE_OVERFLOW)
+            self._commands.append(cast("Message[Command]", msg))
+
+    # ----------------------------------------------------------------------- publish
+
+    def _publish(self, publisher: Any, body: Body, kind: Kind) -> int:
+        if publisher is None or not self.is_open:
+            raise BusError(f"bus of {self.self_id!r} is not open")
+        data = self._pub.payload(body, kind)
+        _put(publisher, data, _KIND_NAME[kind])
+        self._pub.count(kind)
+        return int.from_bytes(data[8:16], "little")
+
+    def publish_state(self, state: State) -> int:
+        """Publish own consensus state; returns its sequence number.  Raises
+        :class:`~swarm_service.bus.codec.PayloadError` for a non-finite or oversize state."""
+        return self._publish(self._state_pub, state, Kind.STATE)
+
+    def publish_telemetry(self, fields: Mapping[str, JsonValue]) -> int:
+        """Publish monitoring telemetry (a JSON object, finite numbers, ≤ 64 KiB)."""
+        return self._publish(self._telemetry_pub, Telemetry(fields), Kind.TELEMETRY)
+
+    def publish_gain_event(self, event: GainEvent) -> int:
+        """Publish an accepted/rejected gain-update event."""
+        return self._publish(self._gain_pub, event, Kind.GAIN)
+
+    # ----------------------------------------------------------------------- read
+
+    def latest(self, sender: str) -> tuple[Message[State], float] | None:
+        """Latest accepted state of ``sender`` and its age on the bus clock [s], or ``None``.
+        O(1), lock-free."""
+        return cast("tuple[Message[State], float] | None", self.inbox.latest(sender, Kind.STATE))
+
+    def neighbours(self) -> frozenset[str]:
+        """Every member but this agent."""
+        return self.inbox.members - {self.self_id}
+
+    def take_commands(self) -> list[Message[Command]]:
+        """Commands received since the last call, oldest first."""
+        with self._cmd_lock:
+            out = list(self._commands)
+            self._commands.clear()
+        return out
+
+
+class SwarmWatcher(_BusBase):
+    """The monitor's view: every member's state, telemetry and gain events, liveliness, and a
+    way to send commands as an operator.
+
+    Telemetry and gain events are queued in arrival order (bounded; overflow drops the oldest
+    and is counted) for :meth:`drain`; the latest state and telemetry per agent are kept.
+    """
+
+    def __init__(
+        self,
+        config: BusConfig,
+        *,
+        swarm: str,
+        members: Iterable[str],
+        watcher_id: str = "operator",
+        clock: Clock = time.monotonic,
+        wall_clock: Clock = time.time,
+        restart_silence_s: float | None = None,
+        queue_len: int = 4096,
+    ) -> None:
+        super().__init__(
+            config,
+            swarm=swarm,
+            self_id=watcher_id,
+            members=members,
+            operators=(watcher_id,),
+            clock=clock,
+            wall_clock=wall_clock,
+            restart_silence_s=restart_silence_s,
+        )
+        self._queue: deque[Message[Body]] = deque()
+        self._queue_len = queue_len
+        self._queue_lock = threading.Lock()
+        self._cmd_pubs: dict[str, Any] = {}
+
+    def __enter__(self) -> SwarmWatcher:
+        self.open()
+        return self
+
+    def _declare(self, session: zenoh.Session) -> None:
+        k = self.keys
+        self._subscribe(session, k.all_of(Channel.STATE), None)
+        self._subscribe(session, k.all_of(Channel.TELEMETRY), self._enqueue)
+        self._subscribe(session, k.all_of(Channel.GAIN), self._enqueue)
+        self._declare_common(session)
+
+    def _enqueue(self, msg: Message[Body]) -> None:
+        with self._queue_lock:
+            if len(self._queue) >= self._queue_len:
+                self._queue.popleft()
+                self.inbox.drop(DropReason.QUEUE_OVERFLOW)
+            self._queue.append(msg)
+
+    def close(self) -> None:
+        self._cmd_pubs.clear()
+        super().close()
+
+    def drain(self) -> list[Message[Body]]:
+        """Telemetry and gain events received since the last call, in arrival order."""
+        with self._queue_lock:
+            out = list(self._queue)
+            self._queue.clear()
+        return out
+
+    def latest_state(self, agent: str) -> tuple[Message[State], float] | None:
+        """Latest state of ``agent`` and its age [s]."""
+        return cast("tuple[Message[State], float] | None", self.inbox.latest(agent, Kind.STATE))
+
+    def latest_telemetry(self, agent: str) -> tuple[Message[Telemetry], float] | None:
+        """Latest telemetry of ``agent`` and its age [s]."""
+        return cast(
+            "tuple[Message[Telemetry], float] | None", self.inbox.latest(agent, Kind.TELEMETRY)
+        )
+
+    def send_command(self, target: str, command: Command, timeout_s: float = 2.0) -> bool:
+        """Send ``command`` to ``target``'s ``cmd`` key as this operator.  Waits up to
+        ``timeout_s`` for a matching subscriber (the target's bus) first; returns whether one
+        was present when the command went out.  A reliable link then delivers it."""
+        if self._session is None:
+            raise BusError("watcher is not open")
+        validate_name("agent", target)
+        if target not in self.inbox.members:
+            raise ConfigError(f"command target {target!r} is not a member of the swarm")
+        pub = self._cmd_pubs.get(target)
+        if pub is None:
+            pub = self._publisher(self._session, self.keys.key(target, Channel.CMD), False)
+            self._cmd_pubs[target] = pub
+        deadline = time.monotonic() + timeout_s
+        matched = bool(pub.matching_status)
+        while not matched and time.monotonic() < deadline:
+            # zenoh has no blocking wait on matching status in Python; poll it briefly.
+            time.sleep(0.01)
+            matched = bool(pub.matching_status)
+        data = self._pub.payload(command, Kind.COMMAND)
+        _put(pub, data, "cmd")
+        self._pub.count(Kind.COMMAND)
+        return matched
