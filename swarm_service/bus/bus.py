@@ -689,11 +689,11 @@ class SwarmWatcher(_BusBase):
             pub = self._publisher(self._session, self.keys.key(target, Channel.CMD), False)
             self._cmd_pubs[target] = pub
         deadline = time.monotonic() + timeout_s
-        matched = bool(pub.matching_status)
+        matched = bool(pub.matching_status.matching)
         while not matched and time.monotonic() < deadline:
             # zenoh has no blocking wait on matching status in Python; poll it briefly.
             time.sleep(0.01)
-            matched = bool(pub.matching_status)
+            matched = bool(pub.matching_status.matching)
         data = self._pub.payload(command, Kind.COMMAND)
         _put(pub, data, "cmd")
         self._pub.count(Kind.COMMAND)

@@ -83,7 +83,7 @@ class SwarmKeys:
         """``swarm/<swarm>``."""
         return f"{ROOT}/{self.swarm}"
 
-    def key(self, agent: str, channel: Channel) -> str:
+    def key(self, agent: str, channel: Channel | str) -> str:
         """``swarm/<swarm>/<agent>/<channel>`` for one agent."""
         validate_name("agent", agent)
         return f"{self.prefix}/{agent}/{Channel(channel).value}"
@@ -93,9 +93,9 @@ class SwarmKeys:
         validate_name("agent", agent)
         return f"{self.prefix}/{agent}/{ALIVE_SEGMENT}"
 
-    def all_of(self, channel: Channel) -> str:
+    def all_of(self, channel: Channel | str) -> str:
         """Wildcard over every agent: ``swarm/<swarm>/*/<channel>``."""
-        return f"{self.prefix}/*/{channel.value}"
+        return f"{self.prefix}/*/{Channel(channel).value}"
 
     def all_alive(self) -> str:
         """Wildcard over every agent's liveliness token: ``swarm/<swarm>/*/alive``."""

@@ -98,7 +98,7 @@ def raw_session(hub_port: int) -> Iterator[Callable[[str, bytes], None]]:
         if pub is None:
             pub = session().declare_publisher(key)
             deadline = time.monotonic() + 5.0
-            while not pub.matching_status:
+            while not pub.matching_status.matching:
                 assert time.monotonic() < deadline, f"no subscriber matched {key}"
                 time.sleep(0.01)
             pubs[key] = pub
