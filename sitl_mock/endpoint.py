@@ -393,8 +393,11 @@ class VehicleEndpoint:
                 hdg,
             )
         if msg_id == apm.MAVLINK_MSG_ID_SYS_STATUS:
-            sensors = 0x0020_FC2F  # gyro, accel, mag, baro, gps, rc, motors, AHRS, battery
-            health = sensors if v.ekf_ready else sensors & ~0x0020_0000
+            # gyro, accel, mag, baro, GPS, RC, motors, AHRS, battery, pre-arm (as ArduCopter)
+            sensors = 0x0020_FC2F | apm.MAV_SYS_STATUS_PREARM_CHECK
+            health = sensors | apm.MAV_SYS_STATUS_GEOFENCE  # no fence, so no breach
+            if not v.ekf_ready:
+                health &= ~(apm.MAV_SYS_STATUS_AHRS | apm.MAV_SYS_STATUS_PREARM_CHECK)
             return apm.MAVLink_sys_status_message(
                 sensors,
                 sensors,
