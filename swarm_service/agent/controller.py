@@ -1,0 +1,173 @@
+"""Per-tick control laws of the leader and the followers — pure, no I/O, no clock.
+
+Follower, every tick (issue 4, point 4): advance its observer ζ_i (eq. 9) over the measured
+``dt`` with the neighbours' latest states, form ``ê = (P_z - d) + F ζ``, compute
+``u = -K ξ + exploration``, saturate ``a_z = b u`` to the named limits, advance the internal
+model (eq. 8, one exact step of ``Ts`` with ``ê`` held) and hand the previous sample
+``(ξ_k, u_k, ξ̃_{k+1})`` to the learner.  Samples taken across a saturation or an irregular
+tick are not handed over (the regulator model does not hold for them); the internal model is
+frozen while the command saturates (conditional integration, so it does not wind up).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_service.control.linalg import Array
+from swarm_service.control.models import Problem
+from swarm_service.control.observer import ObserverStep
+
+
+@dataclass(frozen=True)
+class VerticalState:
+    """What the controller needs of the vehicle's vertical channel."""
+
+    altitude_m: float
+    """Altitude above the EKF origin / home [m; up-positive]."""
+    climb_rate_mps: float
+    """Vertical speed [m/s; up-positive]."""
+
+
+@dataclass(frozen=True)
+class FollowerOutput:
+    a_up_mps2: float
+    """Commanded vertical acceleration (gravity excluded) [m/s²; up-positive]."""
+    zeta: Array
+    """Observer state ζ_i (estimate of the leader's (altitude, climb rate))."""
+    formation_error_m: float
+    """``(P_z - d) - ζ_1``: distance from the formation point the follower believes in [m]."""
+    sample: tuple[Array, Array, Array] | None
+    """``(ξ_k, u_k, ξ̃_{k+1})`` for the learner, or None."""
+    saturated: bool
+    u: float
+
+
+class Exploration:
+    """A bounded sum of sinusoids ``|e(t)| <= amplitude`` (persistent excitation)."""
+
+    def __init__(self, amplitude: float, seed: int, w_hi_rad_s: float, n: int = 8) -> None:
+        rng = np.random.default_rng(seed)
+        self.amplitude = amplitude
+        self.w = rng.uniform(0.5, max(w_hi_rad_s, 1.0), n)
+        self.ph = rng.uniform(0.0, 2 * math.pi, n)
+
+    def __call__(self, t: float) -> float:
+        if self.amplitude == 0.0:
+            return 0.0
+        return float(self.amplitude * np.mean(np.sin(self.w * t + self.ph)))
+
+
+class FollowerController:
+    """The follower's digital controller (``altitude`` problem conventions)."""
+
+    def __init__(self, problem: Problem, offset_m: float, K0: Array, a_up_max: float,
+                 a_down_max: float, exploration: Exploration) -> None:
+        self.pr = problem
+        self.offset_m = offset_m
+        self.K = np.array(K0, dtype=np.float64).reshape(1, problem.n)
+        self.a_up_max = a_up_max
+        self.a_down_max = a_down_max
+        self.exploration = exploration
+        self.observer = ObserverStep(problem.E)
+        self.zeta: Array | None = None
+        self.z = np.zeros(problem.q)
+        self._prev: tuple[Array, Array, Array, bool] | None = None  # xi, u, drive, usable
+
+    def reset_observer(self, zeta: Array) -> None:
+        """Start the observer at a known leader state (e.g. the first one received)."""
+        self.zeta = np.array(zeta, dtype=np.float64)
+
+    def _z1_for(self, K: Array, x: Array, u_target: float) -> None:
+        """Set ``z_1`` so that ``-K ξ = u_target`` (bumpless transfer on the integrator)."""
+        nx = self.pr.A.shape[0]
+        k1 = float(K[0, nx])
+        if abs(k1) < 1e-9:
+            return
+        rest = float(K[0, :nx] @ x) + float(K[0, nx + 1 :] @ self.z[1:])
+        self.z[0] = (-u_target - rest) / k1
+
+    def initialise(self, meas: VerticalState) -> None:
+        """Bumpless start: choose the internal-model state so that ``u = 0`` (hover) now.
+
+        Without this the controller starts from ``z = 0``, i.e. it first drives the altitude
+        towards 0 until its integrators have wound up to the operating point.
+        """
+        x = np.array([meas.climb_rate_mps, meas.altitude_m])
+        self.z = np.zeros(self.pr.q)
+        self._z1_for(self.K, x, 0.0)
+        self._prev = None
+
+    def set_gain(self, K: Array, bumpless: bool = True) -> None:
+        """Swap the gain; with ``bumpless`` the integrator is shifted so ``u`` is continuous.
+
+        The sample that spans the swap is not handed to the learner (the internal-model state
+        was moved by the controller, not by eq. 8).
+        """
+        K = np.array(K, dtype=np.float64).reshape(1, self.pr.n)
+        if bumpless and self._prev is not None:
+            xi_p = self._prev[0]
+            x = xi_p[: self.pr.A.shape[0]]
+            u_now = float((-self.K @ np.concatenate([x, self.z]))[0])
+            self.K = K
+            self._z1_for(K, x, u_now)
+            self._prev = (self._prev[0], self._prev[1], self._prev[2], False)
+        else:
+            self.K = K
+
+    def step(self, meas: VerticalState, dt: float, t: float,
+             neighbours: Sequence[tuple[float, Array]], regular: bool = True) -> FollowerOutput:
+        """One tick.  ``neighbours`` are ``(a_ij, ζ_j)``; ``regular`` is False when the tick
+        came late or after a gap (its sample is then not given to the learner)."""
+        pr = self.pr
+        x = np.array([meas.climb_rate_mps, meas.altitude_m])
+        xi = np.concatenate([x, self.z])
+        sample = None
+        if self._prev is not None:
+            xi_p, u_p, drive_p, usable = self._prev
+            if usable and regular:
+                sample = (xi_p, u_p, pr.regulated_successor(xi, drive_p))
+        if self.zeta is None:
+            # no leader information yet: believe we are in formation
+            self.zeta = np.array([meas.altitude_m - self.offset_m, 0.0])
+        self.zeta = self.observer(self.zeta, neighbours, dt)
+        zeta = self.zeta
+        drive = pr.F @ zeta - self.offset_m
+        e_hat = pr.C @ x + drive
+        u_lin = float((-self.K @ xi)[0]) + self.exploration(t)
+        a = pr.b * u_lin
+        a_sat = min(max(a, -self.a_down_max), self.a_up_max)
+        saturated = a_sat != a
+        u = np.array([a_sat / pr.b])
+        if not saturated:
+            self.z = pr.internal_model_step(self.z, e_hat)
+        self._prev = (xi, u, drive, not saturated)
+        return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]))
+
+
+class LeaderController:
+    """The leader flies ``h*(t)`` (eq. 1 with ``w = ḧ* - K_l (v - v*)``)."""
+
+    def __init__(self, low_m: float, high_m: float, period_s: float, kp: float, kv: float,
+                 a_up_max: float, a_down_max: float) -> None:
+        self.c = 0.5 * (low_m + high_m)
+        self.a = 0.5 * (high_m - low_m)
+        self.w = 2 * math.pi / period_s
+        self.kp, self.kv = kp, kv
+        self.a_up_max, self.a_down_max = a_up_max, a_down_max
+
+    def reference(self, t: float) -> tuple[float, float, float]:
+        """``(h*, dh*/dt, d²h*/dt²)`` at ``t`` seconds into the profile."""
+        w = self.w
+        return (self.c - self.a * math.cos(w * t), self.a * w * math.sin(w * t),
+                self.a * w * w * math.cos(w * t))
+
+    def step(self, meas: VerticalState, t: float) -> tuple[float, Array]:
+        """Returns the commanded acceleration and ``v = ζ_0`` (measured altitude, climb rate)."""
+        h, hd, hdd = self.reference(t)
+        a = hdd + self.kp * (h - meas.altitude_m) + self.kv * (hd - meas.climb_rate_mps)
+        a = min(max(a, -self.a_down_max), self.a_up_max)
+        return a, np.array([meas.altitude_m, meas.climb_rate_mps])

@@ -1,0 +1,215 @@
+"""Learner scheduling with a deadline and fallback (the paper's "dynamic system critical time").
+
+The control tick never waits for the learner: it submits ``(ξ_k, u_k, ξ̃_{k+1})`` to a worker
+thread and, on later ticks, collects what the worker finished.  Every learner step has a
+budget (``deadline_s``) measured from the submission; a step that finishes later is a
+*deadline miss* and any gain it proposed is rejected as ``late``.  Other candidates go through
+:func:`~swarm_service.control.guard.check_candidate`; the tick swaps the gain only for an
+accepted one and otherwise keeps flying the previous gain.  Decisions go back to the worker,
+which applies them to the learner before its next step and persists accepted gains.
+
+After ``max_consecutive_rejections`` rejections in a row the learner is *frozen* (no more
+samples; the last accepted gain stays) and says so.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from swarm_service.control.guard import GuardLimits, RejectReason, check_candidate
+from swarm_service.control.hdp import Candidate
+from swarm_service.control.linalg import Array
+
+Clock = Callable[[], float]
+
+
+class Learner(Protocol):
+    kind: str
+    K: Array
+
+    def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None: ...
+
+    def accept(self, c: Candidate) -> None: ...
+
+    def reject(self, c: Candidate) -> None: ...
+
+
+@dataclass(frozen=True)
+class StepResult:
+    candidate: Candidate | None
+    reason: RejectReason | None
+    """Guard verdict computed in the worker (None = passes)."""
+    submitted_s: float
+    finished_s: float
+
+    @property
+    def elapsed_s(self) -> float:
+        return self.finished_s - self.submitted_s
+
+
+@dataclass(frozen=True)
+class GainEvent:
+    """One accepted or rejected update (published on Zenoh and written to the run log)."""
+
+    t_s: float
+    accepted: bool
+    reason: str
+    old_K: list[float]
+    new_K: list[float]
+    theta: list[float]
+    diag_P: list[float]
+    elapsed_ms: float
+    samples: int
+
+
+@dataclass
+class LearnerCounters:
+    steps: int = 0
+    deadline_misses: int = 0
+    accepted: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    dropped_samples: int = 0
+    """Samples not learned from because the worker was behind (queue full)."""
+    consecutive_rejections: int = 0
+    frozen: bool = False
+
+
+class LearnerWorker:
+    """Runs a learner in its own thread under a deadline (context manager)."""
+
+    def __init__(self, learner: Learner, Ad: Array, Bd: Array, limits: GuardLimits,
+                 deadline_s: float, clock: Clock, max_consecutive_rejections: int = 25,
+                 inject_delay_s: float = 0.0, on_accepted: Callable[[Learner], None] | None = None,
+                 queue_size: int = 4) -> None:
+        self.learner = learner
+        self.Ad, self.Bd, self.limits = Ad, Bd, limits
+        self.deadline_s = deadline_s
+        self.clock = clock
+        self.inject_delay_s = inject_delay_s
+        self.max_rej = max_consecutive_rejections
+        self.on_accepted = on_accepted
+        self.K = np.array(learner.K)
+        self.counters = LearnerCounters()
+        self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
+        self._out: queue.Queue[StepResult] = queue.Queue()
+        self._decisions: queue.Queue[tuple[Candidate, bool]] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
+        self.error: BaseException | None = None
+
+    def __enter__(self) -> LearnerWorker:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        try:
+            self._in.put_nowait(None)
+        except queue.Full:
+            try:
+                self._in.get_nowait()
+                self._in.put_nowait(None)
+            except (queue.Empty, queue.Full):
+                pass
+        self._thread.join(timeout_s)
+
+    def submit(self, xi: Array, u: Array, xi_next: Array) -> None:
+        """Hand a sample to the worker; never blocks (drops the oldest when behind)."""
+        if self.counters.frozen:
+            return
+        item = (xi, u, xi_next, self.clock())
+        try:
+            self._in.put_nowait(item)
+        except queue.Full:
+            try:
+                self._in.get_nowait()
+                self.counters.dropped_samples += 1
+            except queue.Empty:
+                pass
+            try:
+                self._in.put_nowait(item)
+            except queue.Full:
+                self.counters.dropped_samples += 1
+
+    def _apply_decisions(self) -> None:
+        while True:
+            try:
+                c, ok = self._decisions.get_nowait()
+            except queue.Empty:
+                return
+            if ok:
+                self.learner.accept(c)
+                if self.on_accepted is not None:
+                    self.on_accepted(self.learner)
+            else:
+                self.learner.reject(c)
+
+    def _run(self) -> None:
+        try:
+            while True:
+                item = self._in.get()
+                self._apply_decisions()
+                if item is None:
+                    return
+                xi, u, xi_next, t_sub = item
+                if self.inject_delay_s > 0:
+                    time.sleep(self.inject_delay_s)
+                c = self.learner.observe(xi, u, xi_next)
+                reason: RejectReason | None = None
+                if c is not None:
+                    reason = check_candidate(c.K, c.P, self.K, self.Ad, self.Bd, self.limits)
+                self._out.put(StepResult(c, reason, t_sub, self.clock()))
+        except BaseException as e:  # reported by the tick; the controller keeps flying
+            self.error = e
+
+    def poll(self, now_s: float) -> list[GainEvent]:
+        """Collect finished steps; returns the gain events (accepted/rejected) they produced.
+
+        Called from the control tick; cheap when nothing finished.
+        """
+        events: list[GainEvent] = []
+        while True:
+            try:
+                r = self._out.get_nowait()
+            except queue.Empty:
+                break
+            cn = self.counters
+            cn.steps += 1
+            late = r.elapsed_s > self.deadline_s
+            if late:
+                cn.deadline_misses += 1
+            c = r.candidate
+            if c is None:
+                continue
+            reason: str | None = "late" if late else r.reason
+            old = self.K
+            if reason is None:
+                self.K = np.array(c.K)
+                cn.accepted += 1
+                cn.consecutive_rejections = 0
+            else:
+                cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
+                cn.consecutive_rejections += 1
+                if cn.consecutive_rejections >= self.max_rej:
+                    cn.frozen = True
+            self._decisions.put((c, reason is None))
+            events.append(GainEvent(
+                t_s=now_s, accepted=reason is None, reason=reason or "accepted",
+                old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
+                theta=[float(v) for v in c.theta], diag_P=[float(v) for v in np.diag(c.P)],
+                elapsed_ms=r.elapsed_s * 1e3, samples=c.samples))
+        return events
+
+    def snapshot(self) -> dict[str, Any]:
+        cn = self.counters
+        return {"steps": cn.steps, "deadline_misses": cn.deadline_misses,
+                "accepted": cn.accepted, "rejected": dict(cn.rejected),
+                "dropped_samples": cn.dropped_samples, "frozen": cn.frozen}

@@ -1,0 +1,457 @@
+"""The one swarm configuration parser: a versioned TOML file read into frozen dataclasses.
+
+Every unknown key and every bad value is a :class:`~swarm_service.errors.ConfigError` that
+names it (``agents[1].sysid: expected an integer in 1..255, found 'x'``).  Required fields
+have no default; units are in the field names.  ``deploy/swarm.toml`` is the commented
+reference.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from swarm_service.errors import ConfigError
+
+CONFIG_VERSION = 1
+Role = Literal["leader", "follower"]
+LearnerKind = Literal["rls", "rls-paper", "qr-solver", "fixed"]
+_NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """One drone."""
+
+    id: str
+    role: Role
+    mavlink: str
+    """pymavlink-style connection string: ``tcp:127.0.0.1:5760``, ``udpin:0.0.0.0:14550``…"""
+    sysid: int
+    """Expected SYSID of the autopilot; the agent talks as (sysid, component 191)."""
+    offset_m: float = 0.0
+    """Formation offset: altitude above (+) or below (-) the leader [m]."""
+    neighbours: tuple[str, ...] = ()
+    """Static topology: agents this one listens to (followers only)."""
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    hold_north_m: float | None = None
+    """Horizontal hold point (local NED north); default: where the drone is at take-off."""
+    hold_east_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One graph of a switching schedule: who listens to whom, for ``dwell_s``."""
+
+    dwell_s: float
+    edges: tuple[tuple[str, str], ...]
+    """(listener, talker) pairs."""
+
+
+@dataclass(frozen=True)
+class TopologyConfig:
+    kind: Literal["static", "switching"] = "static"
+    preset: Literal["paper", "custom"] = "custom"
+    phases: tuple[Phase, ...] = ()
+    observer_gain: float = 5.0
+    """Weight ``a_ij`` of every edge in eq. (9) [1/s] (the paper's Laplacians use 1)."""
+
+
+@dataclass(frozen=True)
+class LeaderProfile:
+    """The A→B→A reference ``h*(t) = (low+high)/2 - (high-low)/2 cos(2π t/period)``."""
+
+    low_m: float = 2.0
+    high_m: float = 3.0
+    period_s: float = 30.0
+    kp_per_s2: float = 4.0
+    kv_per_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    kind: LearnerKind = "rls"
+    mu: float = 0.99
+    warmup_samples: int = 40
+    min_samples_per_policy: int = 20
+    window_samples: int = 120
+    deadline_s: float | None = None
+    """Budget of one learner step [s]; default half the control period."""
+    exploration_u: float = 0.01
+    """Exploration amplitude added to u (units of u; a_z = b u) while learning."""
+    qr_batch_s: float = 5.0
+    """qr-solver: data window before its one batch update [s]."""
+    inject_delay_ms: float = 0.0
+    """Test-only: delay every learner step by this much (shows the deadline fallback)."""
+    max_consecutive_rejections: int = 25
+    trust_region: float = 25.0
+
+
+@dataclass(frozen=True)
+class Limits:
+    accel_up_mps2: float = 4.0
+    accel_down_mps2: float = 4.0
+    horizontal_accel_mps2: float = 2.0
+    min_altitude_m: float = 0.5
+    max_altitude_m: float = 30.0
+    start_altitude_m: float = 2.0
+    """Take-off altitude of the leader; followers take off to start + offset."""
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    lease_s: float | None = None
+    user_password_file: str | None = None
+    tls_root_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    period_s: float = 0.05
+    ready_timeout_s: float = 120.0
+    """How long to retry GUIDED/arm while the autopilot is not ready (EKF start-up)."""
+    connect_timeout_s: float = 30.0
+    neighbour_stale_s: float = 0.5
+    link_lost_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    name: str
+    agents: tuple[AgentConfig, ...]
+    topology: TopologyConfig = field(default_factory=TopologyConfig)
+    leader_profile: LeaderProfile = field(default_factory=LeaderProfile)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    limits: Limits = field(default_factory=Limits)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    problem: str = "altitude"
+    Q_diag: tuple[float, ...] = (0.5, 5.0, 40.0, 20.0)
+    R_diag: tuple[float, ...] = (1.0,)
+    state_dir: str = "state"
+    source: str = ""
+
+    def agent(self, agent_id: str) -> AgentConfig:
+        for a in self.agents:
+            if a.id == agent_id:
+                return a
+        known = ", ".join(a.id for a in self.agents)
+        raise ConfigError(f"--id {agent_id!r}: no such agent in {self.source or 'the config'}"
+                          f" (known: {known})")
+
+    @property
+    def leader(self) -> AgentConfig:
+        return next(a for a in self.agents if a.role == "leader")
+
+    @property
+    def followers(self) -> tuple[AgentConfig, ...]:
+        return tuple(a for a in self.agents if a.role == "follower")
+
+    def with_agent(self, agent_id: str, **changes: Any) -> SwarmConfig:
+        """A copy with one agent's fields replaced (CLI overrides)."""
+        agents = tuple(replace(a, **changes) if a.id == agent_id else a for a in self.agents)
+        return replace(self, agents=agents)
+
+
+class _Section:
+    """Typed reads from one TOML table; tracks which keys were used."""
+
+    def __init__(self, where: str, data: Any) -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a table, found {type(data).__name__}")
+        self.where = where
+        self.data = data
+        self.used: set[str] = set()
+
+    def _name(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def get(self, key: str, kind: str, default: Any = ..., **kw: Any) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise ConfigError(f"{self._name(key)}: required key is missing")
+            return default
+        return _check(self._name(key), self.data[key], kind, **kw)
+
+    def section(self, key: str) -> _Section:
+        self.used.add(key)
+        return _Section(self._name(key), self.data.get(key, {}))
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            raise ConfigError(f"{self._name(extra[0])}: unknown key"
+                              + (f" (also: {', '.join(extra[1:])})" if extra[1:] else ""))
+
+
+def _check(name: str, v: Any, kind: str, lo: float | None = None, hi: float | None = None,
+           choices: tuple[str, ...] = (), lo_open: bool = False) -> Any:
+    def bad(expect: str) -> ConfigError:
+        return ConfigError(f"{name}: expected {expect}, found {v!r}")
+
+    if kind == "str":
+        if not isinstance(v, str) or not v:
+            raise bad("a non-empty string")
+        if choices and v not in choices:
+            raise bad("one of " + ", ".join(repr(c) for c in choices))
+        return v
+    if kind == "name":
+        if not isinstance(v, str) or not _NAME_RE.match(v):
+            raise bad("a name of 1-32 letters, digits, '-' or '_'")
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise bad("true or false")
+        return v
+    if kind in ("int", "float"):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (
+                kind == "int" and not isinstance(v, int)):
+            raise bad("an integer" if kind == "int" else "a number")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise bad("a finite number")
+        rng = ""
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            rng = "bad"
+        if hi is not None and v > hi:
+            rng = "bad"
+        if rng:
+            left = "(" if lo_open else "["
+            raise bad(f"a number in {left}{lo}, {hi if hi is not None else 'inf'}]")
+        return v if kind == "int" else float(v)
+    if kind == "str_list":
+        if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
+            raise bad("a list of strings")
+        return tuple(v)
+    if kind == "float_list":
+        if (not isinstance(v, list) or not v or not all(
+                isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
+                for s in v)):
+            raise bad("a non-empty list of finite numbers")
+        return tuple(float(s) for s in v)
+    raise AssertionError(kind)
+
+
+def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
+    """Build a :class:`SwarmConfig` from a parsed TOML mapping, validating everything."""
+    top = _Section("", data)
+    version = top.get("version", "int")
+    if version != CONFIG_VERSION:
+        raise ConfigError(f"version: this swarm-service reads version {CONFIG_VERSION} files, "
+                          f"found {version}")
+    sw = top.section("swarm")
+    name = sw.get("name", "name")
+    problem = sw.get("problem", "str", "altitude", choices=("altitude",))
+    state_dir = sw.get("state_dir", "str", "state")
+    sw.done()
+
+    t = top.section("timing")
+    timing = TimingConfig(
+        period_s=t.get("period_s", "float", 0.05, lo=0.005, hi=1.0),
+        ready_timeout_s=t.get("ready_timeout_s", "float", 120.0, lo=0.0, hi=3600.0),
+        connect_timeout_s=t.get("connect_timeout_s", "float", 30.0, lo=0.1, hi=3600.0),
+        neighbour_stale_s=t.get("neighbour_stale_s", "float", 0.5, lo=0.01, hi=60.0),
+        link_lost_s=t.get("link_lost_s", "float", 1.0, lo=0.05, hi=60.0),
+    )
+    t.done()
+
+    lp = top.section("leader_profile")
+    profile = LeaderProfile(
+        low_m=lp.get("low_m", "float", 2.0, lo=0.2, hi=1000.0),
+        high_m=lp.get("high_m", "float", 3.0, lo=0.2, hi=1000.0),
+        period_s=lp.get("period_s", "float", 30.0, lo=1.0, hi=3600.0),
+        kp_per_s2=lp.get("kp_per_s2", "float", 4.0, lo=0.0, hi=100.0, lo_open=True),
+        kv_per_s=lp.get("kv_per_s", "float", 3.0, lo=0.0, hi=100.0, lo_open=True),
+    )
+    lp.done()
+    if profile.high_m < profile.low_m:
+        raise ConfigError("leader_profile.high_m: must be >= leader_profile.low_m")
+
+    ln = top.section("learner")
+    learner = LearnerConfig(
+        kind=ln.get("kind", "str", "rls", choices=("rls", "rls-paper", "qr-solver", "fixed")),
+        mu=ln.get("mu", "float", 0.99, lo=0.0, hi=1.0, lo_open=True),
+        warmup_samples=ln.get("warmup_samples", "int", 40, lo=1, hi=100000),
+        min_samples_per_policy=ln.get("min_samples_per_policy", "int", 20, lo=1, hi=100000),
+        window_samples=ln.get("window_samples", "int", 120, lo=16, hi=100000),
+        deadline_s=ln.get("deadline_s", "float", None, lo=0.0, hi=10.0, lo_open=True),
+        exploration_u=ln.get("exploration_u", "float", 0.01, lo=0.0, hi=1.0),
+        qr_batch_s=ln.get("qr_batch_s", "float", 5.0, lo=0.5, hi=600.0),
+        inject_delay_ms=ln.get("inject_delay_ms", "float", 0.0, lo=0.0, hi=60000.0),
+        max_consecutive_rejections=ln.get("max_consecutive_rejections", "int", 25, lo=1,
+                                          hi=100000),
+        trust_region=ln.get("trust_region", "float", 25.0, lo=0.0, hi=1e6, lo_open=True),
+    )
+    ln.done()
+
+    w = top.section("weights")
+    Q = w.get("Q_diag", "float_list", (0.5, 5.0, 40.0, 20.0))
+    R = w.get("R_diag", "float_list", (1.0,))
+    w.done()
+    if len(Q) != 4 or any(q < 0 for q in Q):
+        raise ConfigError(f"weights.Q_diag: expected 4 non-negative numbers, found {list(Q)}")
+    if len(R) != 1 or R[0] <= 0:
+        raise ConfigError(f"weights.R_diag: expected 1 positive number, found {list(R)}")
+
+    lm = top.section("limits")
+    limits = Limits(
+        accel_up_mps2=lm.get("accel_up_mps2", "float", 4.0, lo=0.1, hi=50.0),
+        accel_down_mps2=lm.get("accel_down_mps2", "float", 4.0, lo=0.1, hi=9.8),
+        horizontal_accel_mps2=lm.get("horizontal_accel_mps2", "float", 2.0, lo=0.0, hi=20.0),
+        min_altitude_m=lm.get("min_altitude_m", "float", 0.5, lo=0.0, hi=1000.0),
+        max_altitude_m=lm.get("max_altitude_m", "float", 30.0, lo=0.5, hi=10000.0),
+        start_altitude_m=lm.get("start_altitude_m", "float", 2.0, lo=0.3, hi=1000.0),
+    )
+    lm.done()
+
+    z = top.section("zenoh")
+    zen = ZenohConfig(
+        mode=z.get("mode", "str", "peer", choices=("peer", "client", "router")),
+        connect=z.get("connect", "str_list", ()),
+        listen=z.get("listen", "str_list", ()),
+        multicast_scouting=z.get("multicast_scouting", "bool", False),
+        lease_s=z.get("lease_s", "float", None, lo=0.1, hi=3600.0),
+        user_password_file=z.get("user_password_file", "str", None),
+        tls_root_ca=z.get("tls_root_ca", "str", None),
+        tls_cert=z.get("tls_cert", "str", None),
+        tls_key=z.get("tls_key", "str", None),
+    )
+    z.done()
+
+    raw_agents = data.get("agents")
+    top.used.add("agents")
+    if not isinstance(raw_agents, list) or not raw_agents:
+        raise ConfigError("agents: expected at least one [[agents]] table")
+    agents: list[AgentConfig] = []
+    for i, ra in enumerate(raw_agents):
+        sa = _Section(f"agents[{i}]", ra)
+        hn = sa.get("hold_north_m", "float", None, lo=-1e6, hi=1e6)
+        he = sa.get("hold_east_m", "float", None, lo=-1e6, hi=1e6)
+        agents.append(AgentConfig(
+            id=sa.get("id", "name"),
+            role=sa.get("role", "str", choices=("leader", "follower")),
+            mavlink=sa.get("mavlink", "str"),
+            sysid=sa.get("sysid", "int", lo=1, hi=255),
+            offset_m=sa.get("offset_m", "float", 0.0, lo=-1000.0, hi=1000.0),
+            neighbours=sa.get("neighbours", "str_list", ()),
+            zenoh_listen=sa.get("zenoh_listen", "str_list", ()),
+            zenoh_connect=sa.get("zenoh_connect", "str_list", ()),
+            hold_north_m=hn,
+            hold_east_m=he,
+        ))
+        sa.done()
+    ids = [a.id for a in agents]
+    for i, a in enumerate(agents):
+        if ids.index(a.id) != i:
+            raise ConfigError(f"agents[{i}].id: duplicate agent id {a.id!r}")
+    sysids = [a.sysid for a in agents]
+    for i, a in enumerate(agents):
+        if sysids.index(a.sysid) != i:
+            raise ConfigError(f"agents[{i}].sysid: SYSID {a.sysid} is already used by "
+                              f"{agents[sysids.index(a.sysid)].id!r}; a SYSID must be unique")
+    leaders = [a for a in agents if a.role == "leader"]
+    if len(leaders) != 1:
+        raise ConfigError(f"agents: expected exactly one leader, found {len(leaders)}")
+    if leaders[0].offset_m != 0.0:
+        raise ConfigError(f"agents[{ids.index(leaders[0].id)}].offset_m: the leader defines "
+                          "the formation; its offset must be 0")
+
+    tp = top.section("topology")
+    kind = tp.get("kind", "str", "static", choices=("static", "switching"))
+    preset = tp.get("preset", "str", "custom", choices=("paper", "custom"))
+    gain = tp.get("observer_gain", "float", 5.0, lo=0.0, hi=1000.0, lo_open=True)
+    dwell = tp.get("dwell_s", "float", 0.5, lo=0.01, hi=3600.0)
+    phases: list[Phase] = []
+    raw_phases = tp.data.get("phases", [])
+    tp.used.add("phases")
+    tp.done()
+    if kind == "switching":
+        if preset == "paper":
+            fl = [a.id for a in agents if a.role == "follower"]
+            if len(fl) != 2:
+                raise ConfigError("topology.preset: 'paper' (T1/T2) needs exactly 2 followers, "
+                                  f"found {len(fl)}; give explicit [[topology.phases]]")
+            lead = leaders[0].id
+            phases = [Phase(dwell, ((fl[0], lead),)), Phase(dwell, ((fl[1], lead),))]
+        else:
+            if not isinstance(raw_phases, list) or not raw_phases:
+                raise ConfigError("topology.phases: a switching topology needs at least one "
+                                  "[[topology.phases]] (or preset = 'paper')")
+            for j, rp in enumerate(raw_phases):
+                ps = _Section(f"topology.phases[{j}]", rp)
+                d = ps.get("dwell_s", "float", lo=0.01, hi=3600.0)
+                ed = ps.data.get("edges")
+                ps.used.add("edges")
+                ps.done()
+                if not isinstance(ed, list) or not all(
+                        isinstance(e, list) and len(e) == 2 and all(isinstance(s, str) for s in e)
+                        for e in ed):
+                    raise ConfigError(f"topology.phases[{j}].edges: expected a list of "
+                                      "[listener, talker] pairs")
+                phases.append(Phase(d, tuple((e[0], e[1]) for e in ed)))
+        for j, ph in enumerate(phases):
+            for li, ta in ph.edges:
+                for who in (li, ta):
+                    if who not in ids:
+                        raise ConfigError(f"topology.phases[{j}].edges: unknown agent {who!r}")
+                if li == leaders[0].id:
+                    raise ConfigError(f"topology.phases[{j}].edges: the leader listens to no one")
+    else:
+        for i, a in enumerate(agents):
+            for nb in a.neighbours:
+                if nb not in ids or nb == a.id:
+                    raise ConfigError(f"agents[{i}].neighbours: unknown agent {nb!r}")
+            if a.role == "leader" and a.neighbours:
+                raise ConfigError(f"agents[{i}].neighbours: the leader listens to no one")
+    topology = TopologyConfig(kind=kind, preset=preset, phases=tuple(phases),
+                              observer_gain=gain)
+    top.done()
+    return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
+                       leader_profile=profile, learner=learner, limits=limits, zenoh=zen,
+                       timing=timing, problem=problem, Q_diag=Q, R_diag=R,
+                       state_dir=state_dir, source=source)
+
+
+def load(path: str | Path) -> SwarmConfig:
+    """Read and validate a swarm TOML file."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read ({e.strerror})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: invalid TOML: {e}") from None
+    return parse(data, str(p))
+
+
+def neighbours_at(cfg: SwarmConfig, agent_id: str, t_s: float) -> tuple[str, ...]:
+    """Who ``agent_id`` listens to at time ``t_s`` (wall-clock seconds for switching)."""
+    if cfg.topology.kind == "static":
+        return cfg.agent(agent_id).neighbours
+    phases = cfg.topology.phases
+    period = sum(p.dwell_s for p in phases)
+    tau = t_s % period
+    for ph in phases:
+        if tau < ph.dwell_s:
+            return tuple(ta for li, ta in ph.edges if li == agent_id)
+        tau -= ph.dwell_s
+    return tuple(ta for li, ta in phases[-1].edges if li == agent_id)
