@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink import mavutil
@@ -211,6 +212,7 @@ def _raw_command(
     raise AssertionError(f"no ACK for command {cmd} on the fuzzed link")
 
 
+@pytest.mark.slow
 def test_fuzzed_link_recovers_other_instances_keep_real_time_then_flight_works(
     server: Callable[..., Any], connect: Callable[..., Any]
 ) -> None:

@@ -212,7 +212,7 @@ def test_request_message_and_autopilot_capabilities(server: MakeServer, connect:
 def test_arming_waits_for_the_ready_delay_with_statustext_and_ekf_flags(
     server: MakeServer, connect: Connect
 ) -> None:
-    srv = server(speedup=1.0, ready_delay_s=2.0)
+    srv = server(speedup=2.0, ready_delay_s=2.0)
     c = connect(port(srv))
     c.heartbeat()
     c.set_interval(mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 10)
@@ -249,6 +249,7 @@ def test_mavutil_helpers_work(server: MakeServer) -> None:
         m.close()
 
 
+@pytest.mark.slow
 def test_full_flight_guided_takeoff_accel_targets_timeout_brake_land_disarm(
     server: MakeServer, connect: Connect
 ) -> None:
@@ -519,6 +520,7 @@ def test_replies_switch_to_mavlink2_after_a_mavlink2_frame(server: MakeServer) -
         assert v2
 
 
+@pytest.mark.slow
 def test_fault_injection_link_drop_loss_latency_bias_freeze(
     server: MakeServer, connect: Connect
 ) -> None:
