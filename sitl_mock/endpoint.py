@@ -249,8 +249,9 @@ class VehicleEndpoint:
             return
         try:
             handler(link, msg)
-        except (ValueError, OverflowError, struct.error, TypeError):
-            # a field that our handler cannot use (e.g. an int conversion of inf): drop it
+        except Exception:
+            # a decoded message our handler cannot use (e.g. int() of inf in a random payload):
+            # drop it and count it, so that no peer can stop the loop that serves every vehicle
             link.stats.handler_errors += 1
 
     def _for_us(self, msg: Any, component: bool = True) -> bool:
