@@ -21,7 +21,62 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     r.add_argument("--plots", metavar="DIR", help="write PNG figures like Figs. 3-11 to DIR")
     r.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+
+    a = sub.add_parser("agent", help="run one drone's controller process",
+                       description="Fly one drone of the swarm: MAVLink to its autopilot, "
+                                   "Zenoh to its neighbours, the learner in the loop.")
+    a.add_argument("--config", required=True, metavar="FILE", help="swarm TOML file")
+    a.add_argument("--id", required=True, metavar="NAME", help="this agent's id in the config")
+    a.add_argument("--mavlink", metavar="CONN", help="override the agent's MAVLink connection")
+    a.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   help="override the Zenoh connect endpoints (repeatable)")
+    a.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="override the Zenoh listen endpoints (repeatable)")
+    a.add_argument("--learner", choices=("rls", "rls-paper", "qr-solver", "fixed"),
+                   help="override the learner kind")
+    a.add_argument("--period-s", type=float, metavar="S", help="override the control period")
+    a.add_argument("--inject-learner-delay-ms", type=float, metavar="MS",
+                   help="test only: delay every learner step (shows the deadline fallback)")
+    a.add_argument("--state-dir", metavar="DIR", help="gain store root (default: config)")
+    a.add_argument("--log", metavar="FILE", help="run log (JSON lines)")
+    a.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
+
+
+def _agent(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+    from pathlib import Path
+
+    from swarm_service import config
+    from swarm_service.agent.runner import AgentOptions, run_agent
+    from swarm_service.errors import ConfigError
+
+    cfg = config.load(args.config)
+    cfg.agent(args.id)  # a clear error for an unknown id
+    changes: dict[str, object] = {}
+    if args.mavlink:
+        changes["mavlink"] = args.mavlink
+    if args.zenoh_connect:
+        changes["zenoh_connect"] = tuple(args.zenoh_connect)
+    if args.zenoh_listen:
+        changes["zenoh_listen"] = tuple(args.zenoh_listen)
+    if changes:
+        cfg = cfg.with_agent(args.id, **changes)
+    if args.learner:
+        cfg = replace(cfg, learner=replace(cfg.learner, kind=args.learner))
+    if args.period_s is not None:
+        if not 0.005 <= args.period_s <= 1.0:
+            raise ConfigError(f"--period-s: expected a number in [0.005, 1.0], found "
+                              f"{args.period_s}")
+        cfg = replace(cfg, timing=replace(cfg.timing, period_s=args.period_s))
+    if args.inject_learner_delay_ms is not None:
+        if not args.inject_learner_delay_ms >= 0:
+            raise ConfigError("--inject-learner-delay-ms: expected a number >= 0")
+        cfg = replace(cfg, learner=replace(cfg.learner,
+                                           inject_delay_ms=args.inject_learner_delay_ms))
+    opts = AgentOptions(args.id, Path(args.log) if args.log else None,
+                        Path(args.state_dir) if args.state_dir else None, args.quiet)
+    return run_agent(cfg, opts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -31,6 +86,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from swarm_service.ops import reproduce
 
             return reproduce.main(args.json, args.plots, args.seed)
+        if args.cmd == "agent":
+            return _agent(args)
     except SwarmError as e:
         print(f"swarm {args.cmd}: error: {e}", file=sys.stderr)
         return 2

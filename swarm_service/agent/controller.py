@@ -2,11 +2,24 @@
 
 Follower, every tick (issue 4, point 4): advance its observer ζ_i (eq. 9) over the measured
 ``dt`` with the neighbours' latest states, form ``ê = (P_z - d) + F ζ``, compute
-``u = -K ξ + exploration``, saturate ``a_z = b u`` to the named limits, advance the internal
-model (eq. 8, one exact step of ``Ts`` with ``ê`` held) and hand the previous sample
-``(ξ_k, u_k, ξ̃_{k+1})`` to the learner.  Samples taken across a saturation or an irregular
-tick are not handed over (the regulator model does not hold for them); the internal model is
-frozen while the command saturates (conditional integration, so it does not wind up).
+``u = -K χ + exploration``, saturate ``a_z = b u`` to the named limits, advance the internal
+model (eq. 8, one exact step of ``Ts`` with ``ê`` held) and hand the previous sample to the
+learner.  Samples taken across a saturation, a gain swap or an irregular tick are not handed
+over (the regulator model does not hold for them); the internal model is frozen while the
+command saturates (conditional integration, so it does not wind up).
+
+Error coordinates.  The controller and the learner use ``χ = [x - x*; z]`` where
+``x* = (ζ_2, ζ_1 + d)`` is the formation point the follower believes in (leader climb rate,
+leader altitude + offset), instead of the absolute ``ξ = [x; z]``.  ``χ`` has exactly the
+regulator dynamics of ``ξ``: ``x - x*`` obeys ``A, B`` and ``ê = C (x - x*)``, so the learners
+identify the same ``(Ā_d, B̄_d)`` and the same Riccati ``P`` and ``K``; the exact successor is
+``χ̃_{k+1} = [x_{k+1} - A_d x*_k; z_{k+1}]``.  Why: in absolute coordinates every sample sits
+at the operating point (altitude ~3 m, integrator ~-2.8) with millimetres of excitation around
+it; the quadratic basis is then so ill-conditioned that 10 µm of sensor noise already keeps the
+critic from ever producing a positive-definite candidate (measured).  Around ``x*`` the data are
+centred and the QR-RLS sees the excitation.  The law ``u = -K_x (x - x*) - K_z z`` is the
+paper's ``u = -K_x x - K_z z`` plus the feedforward ``K_x x*`` (same closed-loop poles); it also
+removes the lag on the ramps of the A→B→A profile.
 """
 
 from __future__ import annotations
@@ -18,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_service.control.linalg import Array
-from swarm_service.control.models import Problem
+from swarm_service.control.models import Problem, zoh
 from swarm_service.control.observer import ObserverStep
 
 
@@ -41,7 +54,7 @@ class FollowerOutput:
     formation_error_m: float
     """``(P_z - d) - ζ_1``: distance from the formation point the follower believes in [m]."""
     sample: tuple[Array, Array, Array] | None
-    """``(ξ_k, u_k, ξ̃_{k+1})`` for the learner, or None."""
+    """``(χ_k, u_k, χ̃_{k+1})`` for the learner, or None."""
     saturated: bool
     u: float
 
@@ -75,6 +88,7 @@ class FollowerController:
         self.observer = ObserverStep(problem.E)
         self.zeta: Array | None = None
         self.z = np.zeros(problem.q)
+        self._Apd = zoh(problem.A, problem.B, problem.Ts)[0]
         self._prev: tuple[Array, Array, Array, bool] | None = None  # xi, u, drive, usable
 
     def reset_observer(self, zeta: Array) -> None:
@@ -97,8 +111,10 @@ class FollowerController:
         towards 0 until its integrators have wound up to the operating point.
         """
         x = np.array([meas.climb_rate_mps, meas.altitude_m])
+        zeta = self.zeta if self.zeta is not None else np.array(
+            [meas.altitude_m - self.offset_m, 0.0])
         self.z = np.zeros(self.pr.q)
-        self._z1_for(self.K, x, 0.0)
+        self._z1_for(self.K, x - self.formation_point(zeta), 0.0)
         self._prev = None
 
     def set_gain(self, K: Array, bumpless: bool = True) -> None:
@@ -109,8 +125,8 @@ class FollowerController:
         """
         K = np.array(K, dtype=np.float64).reshape(1, self.pr.n)
         if bumpless and self._prev is not None:
-            xi_p = self._prev[0]
-            x = xi_p[: self.pr.A.shape[0]]
+            chi_p = self._prev[0]
+            x = chi_p[: self.pr.A.shape[0]]
             u_now = float((-self.K @ np.concatenate([x, self.z]))[0])
             self.K = K
             self._z1_for(K, x, u_now)
@@ -124,28 +140,34 @@ class FollowerController:
         came late or after a gap (its sample is then not given to the learner)."""
         pr = self.pr
         x = np.array([meas.climb_rate_mps, meas.altitude_m])
-        xi = np.concatenate([x, self.z])
         sample = None
         if self._prev is not None:
-            xi_p, u_p, drive_p, usable = self._prev
+            chi_p, u_p, xstar_p, usable = self._prev
             if usable and regular:
-                sample = (xi_p, u_p, pr.regulated_successor(xi, drive_p))
+                Apd = self._Apd
+                succ = np.concatenate([x - Apd @ xstar_p, self.z])
+                sample = (chi_p, u_p, succ)
         if self.zeta is None:
             # no leader information yet: believe we are in formation
             self.zeta = np.array([meas.altitude_m - self.offset_m, 0.0])
         self.zeta = self.observer(self.zeta, neighbours, dt)
         zeta = self.zeta
-        drive = pr.F @ zeta - self.offset_m
-        e_hat = pr.C @ x + drive
-        u_lin = float((-self.K @ xi)[0]) + self.exploration(t)
+        xstar = self.formation_point(zeta)
+        chi = np.concatenate([x - xstar, self.z])
+        e_hat = pr.C @ (x - xstar)  # = C x - d + F ζ
+        u_lin = float((-self.K @ chi)[0]) + self.exploration(t)
         a = pr.b * u_lin
         a_sat = min(max(a, -self.a_down_max), self.a_up_max)
         saturated = a_sat != a
         u = np.array([a_sat / pr.b])
         if not saturated:
             self.z = pr.internal_model_step(self.z, e_hat)
-        self._prev = (xi, u, drive, not saturated)
+        self._prev = (chi, u, xstar, not saturated)
         return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]))
+
+    def formation_point(self, zeta: Array) -> Array:
+        """``x* = (ζ_2, ζ_1 + d)``: the (climb rate, altitude) of the formation point."""
+        return np.array([zeta[1], zeta[0] + self.offset_m])
 
 
 class LeaderController:

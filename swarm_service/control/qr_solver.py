@@ -25,6 +25,7 @@ constant 1 that carries a formation offset.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -236,3 +237,77 @@ def qr_solver_flops(rows: int, unknowns: int) -> int:
     Building ``Φ_k`` (the K-dependent block) adds ``2 r n² m`` and ``y_k`` ``2 r n²``."""
     r, c = rows, unknowns
     return int(2 * r * c * c - 2 * c**3 / 3 + 4 * r * c - 2 * c * c + c * c)
+
+
+class QRBatchLearner:
+    """Algorithm 1's structure on the sampled data an agent has (``qr-solver`` in the agent).
+
+    The agent sees its state only at the tick rate, where the continuous-time integrals of
+    eq. (15) are too coarse (the digital loop differs from the continuous model by O(Ts)).
+    This learner therefore keeps Algorithm 1's shape — one batch of off-policy data
+    (``batch`` samples under ``K_0`` + exploration), policy iteration on that batch, each
+    iteration a tall least-squares problem solved by Householder QR with the rank check —
+    but writes the equations for the discrete Q-function of the sampled system:
+    ``[kron(ξ,u) - kron(ξ+, -K ξ+)] θ(H) = ξᵀ Q ξ + uᵀ R u``.  It proposes one gain (a
+    "one time" update, Table 2) and then stops learning.
+    """
+
+    kind = "qr-solver"
+
+    def __init__(self, Qd: Array, Rd: Array, K0: Array, batch: int,
+                 max_iterations: int = 10) -> None:
+        self.Qd, self.Rd = np.asarray(Qd, float), np.asarray(Rd, float)
+        self.n, self.m = self.Qd.shape[0], self.Rd.shape[0]
+        self.K = np.array(K0, dtype=np.float64).reshape(self.m, self.n)
+        self.batch = batch
+        self.max_iterations = max_iterations
+        self.samples: list[tuple[Array, Array, Array]] = []
+        self.done = False
+        self.iterations = 0
+        self.error: str | None = None
+
+    def observe(self, xi: Array, u: Array, xi_next: Array) -> Any:
+        from swarm_service.control.hdp import Candidate
+        from swarm_service.control.linalg import quad_basis
+
+        if self.done:
+            return None
+        self.samples.append((np.asarray(xi, float), np.asarray(u, float),
+                             np.asarray(xi_next, float)))
+        if len(self.samples) < self.batch:
+            return None
+        self.done = True
+        nz = self.n + self.m
+        X = np.array([np.concatenate([s[0], s[1]]) for s in self.samples])
+        Xn = np.array([s[2] for s in self.samples])
+        r = np.array([s[0] @ self.Qd @ s[0] + s[1] @ self.Rd @ s[1] for s in self.samples])
+        B0 = np.array([quad_basis(z) for z in X])
+        K = self.K
+        H = None
+        theta = None
+        try:
+            for it in range(1, self.max_iterations + 1):
+                Zn = np.hstack([Xn, -(Xn @ K.T)])
+                Phi = B0 - np.array([quad_basis(z) for z in Zn])
+                theta, _, _ = householder_lstsq(Phi, r)
+                H = P_of_theta(theta, nz)
+                K_new = np.linalg.solve(H[self.n :, self.n :], H[self.n :, : self.n])
+                self.iterations = it
+                if rel_err(K_new, K) < 1e-8:
+                    K = K_new
+                    break
+                K = K_new
+        except (NotExcitingError, np.linalg.LinAlgError) as e:
+            self.error = str(e)
+            return None
+        assert H is not None and theta is not None
+        T = np.vstack([np.eye(self.n), -K])
+        P = T.T @ H @ T
+        return Candidate(K, 0.5 * (P + P.T), theta, len(self.samples),
+                         {"iterations": float(self.iterations)})
+
+    def accept(self, c: Any) -> None:
+        self.K = np.array(c.K)
+
+    def reject(self, c: Any) -> None:
+        """A rejected batch result is final: the agent keeps K_0 (reported)."""

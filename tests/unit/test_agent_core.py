@@ -109,9 +109,14 @@ def test_gain_swap_is_bumpless_and_the_spanning_sample_is_withheld():
     fc.initialise(meas)
     nb = [(5.0, np.array([2.4, 0.0]))]
     fc.step(meas, 0.05, 0.0, nb)
-    u_before = float((-fc.K @ np.concatenate([[0.1, 2.5], fc.z]))[0])
+    chi_x = fc._prev[0][:2]  # the tracking error the swap must not bump
+
+    def u_now():
+        return float((-fc.K @ np.concatenate([chi_x, fc.z]))[0])
+
+    u_before = u_now()
     fc.set_gain(K * 1.3)
-    u_after = float((-fc.K @ np.concatenate([[0.1, 2.5], fc.z]))[0])
+    u_after = u_now()
     assert u_after == pytest.approx(u_before, abs=1e-12)
     assert fc.step(meas, 0.05, 0.05, nb).sample is None
     assert fc.step(meas, 0.05, 0.10, nb).sample is not None

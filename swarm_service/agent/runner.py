@@ -1,0 +1,481 @@
+"""``swarm agent``: one drone's controller process.
+
+Composition only: the control laws (:mod:`.controller`), the learner worker
+(:mod:`.learning`), the loop (:mod:`.loop`), the gain store, the MAVLink adapter
+(:mod:`swarm_service.mavlink`) and the Zenoh adapter (:mod:`swarm_service.bus`).  This module
+knows neither wire format.
+
+Sequence: open the bus (liveliness token) → connect MAVLink, wait for the autopilot's
+HEARTBEAT and check its SYSID → read AUTOPILOT_VERSION where offered → set message intervals
+→ GUIDED, arm, take off to the start altitude (retrying politely while the autopilot is not
+ready) → fly at a fixed rate → on SIGINT/SIGTERM or a ``land`` command: land, wait for
+disarm, save, close everything.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from swarm_service.agent.controller import (
+    Exploration,
+    FollowerController,
+    LeaderController,
+    VerticalState,
+)
+from swarm_service.agent.gainstore import GainStore
+from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
+from swarm_service.agent.loop import FixedRateLoop, TickInfo
+from swarm_service.agent.runlog import RunLog
+from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at
+from swarm_service.control.guard import GuardLimits
+from swarm_service.control.hdp import HdpPaperLearner, QPIConfig, QPILearner, lyapunov_value
+from swarm_service.control.linalg import Array
+from swarm_service.control.models import Problem, altitude
+from swarm_service.control.qr_solver import QRBatchLearner
+from swarm_service.control.riccati import dare
+from swarm_service.errors import SwarmError
+
+Progress = Callable[[str], None]
+
+
+def build_problem(cfg: SwarmConfig) -> Problem:
+    """The follower's regulation problem from the config (``altitude`` conventions)."""
+    pr = altitude(Ts=cfg.timing.period_s)
+    return pr.with_(Q=np.diag(cfg.Q_diag), R=np.diag(cfg.R_diag))
+
+
+def initial_gain(pr: Problem) -> Array:
+    """``K_0``: stabilising and deliberately conservative (LQR with Q/10, R·10)."""
+    Ad, Bd = pr.discrete
+    return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0).K
+
+
+def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
+    lc = cfg.learner
+    Ad, Bd = pr.discrete
+    if lc.kind == "rls":
+        return QPILearner(pr.Qd, pr.Rd, K0, QPIConfig(
+            mu=lc.mu, warmup=lc.warmup_samples, min_samples_per_policy=lc.min_samples_per_policy,
+            window=lc.window_samples))
+    if lc.kind == "rls-paper":
+        P0 = lyapunov_value(Ad, Bd, pr.Qd, pr.Rd, K0)
+        return HdpPaperLearner(Ad, Bd, pr.Qd, pr.Rd, K0, P0, mu=lc.mu)
+    if lc.kind == "qr-solver":
+        return QRBatchLearner(pr.Qd, pr.Rd, K0, max(32, round(lc.qr_batch_s / pr.Ts)))
+    return None
+
+
+@dataclass
+class AgentOptions:
+    """Per-process options (CLI flags over the config file)."""
+
+    agent_id: str
+    log_path: Path | None = None
+    state_dir: Path | None = None
+    quiet: bool = False
+    telemetry_hz: float = 5.0
+    log_hz: float = 10.0
+
+
+@dataclass
+class Health:
+    healthy: bool = False
+    link_lost_since: float | None = None
+    last_heartbeat_sent: float = -math.inf
+    landing: bool = False
+    land_reason: str = ""
+    events: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+
+
+class Agent:
+    """One drone's controller; ``run()`` blocks until landed (or the link is gone)."""
+
+    def __init__(self, cfg: SwarmConfig, opts: AgentOptions,
+                 clock: Callable[[], float] = time.monotonic,
+                 progress: Progress | None = None) -> None:
+        self.cfg = cfg
+        self.opts = opts
+        self.me: AgentConfig = cfg.agent(opts.agent_id)
+        self.clock = clock
+        self.progress = progress or (lambda s: None)
+        self.pr = build_problem(cfg)
+        base = opts.state_dir or Path(cfg.state_dir)
+        self.state_dir = base / self.me.id
+        self.log = RunLog(opts.log_path or (self.state_dir / "agent.jsonl"), self.me.id)
+        self.store = GainStore(self.state_dir, self.me.id)
+        self.health = Health()
+        self.loop = FixedRateLoop(cfg.timing.period_s, clock, time.sleep)
+        self._stop_requested = threading.Event()
+        self.K_star = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd).K
+        self.follower: FollowerController | None = None
+        self.leader: LeaderController | None = None
+        self.worker: LearnerWorker | None = None
+        self.last_update_t: float | None = None
+        self.gain_events = {"accepted": 0, "rejected": 0}
+        self.t_start = 0.0
+        self.hold = (0.0, 0.0)
+        self.last_formation_error: float | None = None
+        self.setpoints_sent = 0
+        self.resumed_from: str | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def request_stop(self, reason: str = "signal") -> None:
+        if not self._stop_requested.is_set():
+            self.health.land_reason = reason
+            self._stop_requested.set()
+            self.loop.stop()
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum: int, frame: FrameType | None) -> None:
+            self.request_stop(signal.Signals(signum).name)
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def _bus_config(self) -> Any:
+        from swarm_service.bus import BusConfig, Mode, UserPasswordAuth, parse_endpoints
+
+        z = self.cfg.zenoh
+        listen = self.me.zenoh_listen or z.listen
+        connect = self.me.zenoh_connect or z.connect
+        auth = None
+        if z.user_password_file:
+            auth = UserPasswordAuth(self.me.id, Path(z.user_password_file))
+        return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
+                         listen=tuple(parse_endpoints(list(listen))) if listen else None,
+                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s, auth=auth)
+
+    def run(self) -> int:
+        """Fly until stopped.  Returns the process exit status."""
+        from swarm_service.bus import AgentBus
+        from swarm_service.mavlink.link import VehicleLink
+        from swarm_service.mavlink.setpoints import AccelLimits
+
+        cfg, me = self.cfg, self.me
+        lim = cfg.limits
+        self.log.write("start", role=me.role, mavlink=me.mavlink, sysid=me.sysid,
+                       learner=cfg.learner.kind, period_s=cfg.timing.period_s,
+                       offset_m=me.offset_m, K_star=self.K_star.ravel().tolist())
+        members = [a.id for a in cfg.agents]
+        with AgentBus(self._bus_config(), swarm=cfg.name, agent_id=me.id,
+                      members=members) as bus:
+            self.progress(f"{me.id}: zenoh session open, liveliness token declared")
+            accel = AccelLimits(max(lim.horizontal_accel_mps2, 0.01), lim.accel_up_mps2,
+                                lim.accel_down_mps2)
+            with VehicleLink(me.mavlink, sysid=me.sysid, clock=self.clock,
+                             accel_limits=accel) as link:
+                self.progress(f"{me.id}: connecting to {me.mavlink}")
+                link.connect(cfg.timing.connect_timeout_s)
+                hb = link.wait_heartbeat(me.sysid, cfg.timing.connect_timeout_s)
+                self.progress(f"{me.id}: autopilot sysid {me.sysid} "
+                              f"({'PX4' if hb.is_px4 else 'ArduPilot'}), mode {hb.mode_name}")
+                ver = link.request_capabilities(2.0)
+                if ver is not None:
+                    self.log.write("autopilot", version=ver.flight_sw_version_text,
+                                   capabilities=list(ver.capability_names))
+                pos_hz = min(50.0, max(25.0, 2.0 / cfg.timing.period_s))
+                from swarm_service.mavlink.telemetry import (
+                    MSG_ID_ATTITUDE,
+                    MSG_ID_LOCAL_POSITION_NED,
+                    MSG_ID_SYS_STATUS,
+                )
+
+                link.configure_streams({MSG_ID_LOCAL_POSITION_NED: pos_hz,
+                                        MSG_ID_ATTITUDE: 10.0, MSG_ID_SYS_STATUS: 2.0})
+                start_alt = lim.start_altitude_m + me.offset_m
+                self.progress(f"{me.id}: GUIDED, arm, take off to {start_alt:.2f} m")
+
+                def prep(p: Any) -> None:
+                    self.progress(f"{me.id}: [{p.stage} #{p.attempt} {p.elapsed_s:.0f}s] "
+                                  f"{p.detail}")
+                    if self._stop_requested.is_set():
+                        raise KeyboardInterrupt
+
+                try:
+                    pos = link.prepare_for_flight(start_alt, cfg.timing.ready_timeout_s, prep)
+                except KeyboardInterrupt:
+                    self.log.write("stop", reason="stopped before take-off")
+                    self.log.close()
+                    return 130
+                self.hold = (me.hold_north_m if me.hold_north_m is not None else pos.north_m,
+                             me.hold_east_m if me.hold_east_m is not None else pos.east_m)
+                self.progress(f"{me.id}: airborne at {pos.altitude_m:.2f} m; control loop "
+                              f"at {1 / cfg.timing.period_s:.0f} Hz")
+                self._setup_controller(VerticalState(pos.altitude_m, pos.climb_rate_mps))
+                try:
+                    if self.worker is not None:
+                        with self.worker:
+                            self._fly(link, bus)
+                    else:
+                        self._fly(link, bus)
+                finally:
+                    self._land(link)
+        self.log.write("stop", reason=self.health.land_reason)
+        self.log.close()
+        return 0
+
+    # ------------------------------------------------------------------ setup
+
+    def _setup_controller(self, meas: VerticalState) -> None:
+        cfg, me, lim = self.cfg, self.me, self.cfg.limits
+        self.t_start = self.clock()
+        if me.role == "leader":
+            lp = cfg.leader_profile
+            self.leader = LeaderController(lp.low_m, lp.high_m, lp.period_s, lp.kp_per_s2,
+                                           lp.kv_per_s, lim.accel_up_mps2, lim.accel_down_mps2)
+            return
+        pr = self.pr
+        K0 = initial_gain(pr) if cfg.learner.kind != "fixed" else self.K_star
+        learner = make_learner(cfg, pr, K0)
+        stored = self.store.load()
+        if stored is not None:
+            for bad in self.store.rejected_files:
+                self.progress(f"{me.id}: gain store: ignored {bad}")
+            try:
+                K = np.array(stored.payload["K"], dtype=np.float64).reshape(1, pr.n)
+                if not np.all(np.isfinite(K)):
+                    raise ValueError("non-finite")
+                if isinstance(learner, QPILearner) and stored.payload.get("learner", {}).get(
+                        "kind") == learner.kind:
+                    learner.restore(stored.payload["learner"])
+                elif learner is not None:
+                    learner.K = K
+                K0 = K
+                self.resumed_from = f"{stored.source} generation {stored.generation}"
+                self.progress(f"{me.id}: resumed stored gain ({self.resumed_from}): "
+                              f"K = {np.round(K, 4).tolist()}")
+                self.log.write("resume", source=stored.source, generation=stored.generation,
+                               K=K.ravel().tolist())
+            except (KeyError, ValueError, TypeError) as e:
+                self.progress(f"{me.id}: gain store record unusable ({e}); starting from K0")
+        w_hi = 0.25 * math.pi / pr.Ts
+        seed = sum(me.id.encode()) + 7919 * me.sysid
+        expl = Exploration(cfg.learner.exploration_u if learner is not None else 0.0, seed,
+                           w_hi)
+        self.follower = FollowerController(pr, me.offset_m, K0, lim.accel_up_mps2,
+                                           lim.accel_down_mps2, expl)
+        self.follower.initialise(meas)
+        if learner is not None:
+            deadline = cfg.learner.deadline_s or 0.5 * cfg.timing.period_s
+            Ad, Bd = pr.discrete
+
+            def persist(lr: Learner) -> None:
+                payload: dict[str, Any] = {"K": np.asarray(lr.K).ravel().tolist(),
+                                           "kind": lr.kind}
+                if isinstance(lr, QPILearner):
+                    payload["learner"] = lr.state()
+                self.store.save(payload)
+
+            self.worker = LearnerWorker(
+                learner, Ad, Bd, GuardLimits(trust_region=cfg.learner.trust_region),
+                deadline, self.clock, cfg.learner.max_consecutive_rejections,
+                cfg.learner.inject_delay_ms / 1e3, on_accepted=persist)
+
+    # ------------------------------------------------------------------ flight
+
+    def _fly(self, link: Any, bus: Any) -> None:
+        self._link, self._bus = link, bus
+        self._tick_count = 0
+        self.loop.run(self._tick)
+
+    def _neighbour_states(self, now_wall: float) -> tuple[list[tuple[float, Array]], int | None,
+                                                           dict[str, float]]:
+        cfg = self.cfg
+        nbs = neighbours_at(cfg, self.me.id, now_wall)
+        out: list[tuple[float, Array]] = []
+        ages: dict[str, float] = {}
+        hops: int | None = None
+        for nb in nbs:
+            got = self._bus.latest(nb)
+            if got is None:
+                continue
+            msg, age = got
+            ages[nb] = age
+            if age > cfg.timing.neighbour_stale_s:
+                continue
+            st = msg.body
+            if len(st.zeta) != self.pr.q:
+                continue
+            out.append((cfg.topology.observer_gain, np.array(st.zeta)))
+            if st.hops_to_leader is not None:
+                h = st.hops_to_leader + 1
+                hops = h if hops is None else min(hops, h)
+        return out, hops, ages
+
+    def _tick(self, info: TickInfo) -> None:
+        from swarm_service.bus import GainEvent as BusGainEvent
+        from swarm_service.bus import Role, State
+
+        link, bus, cfg, me = self._link, self._bus, self.cfg, self.me
+        now = info.start_s
+        self._tick_count += 1
+        link.drain()
+        pos = link.last_position
+        pos_age = link.position_age_s()
+        hb_age = link.heartbeat_age_s()
+        healthy = pos is not None and pos_age <= cfg.timing.link_lost_s and (
+            hb_age <= max(cfg.timing.link_lost_s, 1.5))
+        if healthy != self.health.healthy:
+            self.health.events.append(f"{'link ok' if healthy else 'link lost'}")
+            self.log.write("link", healthy=healthy, position_age_s=pos_age,
+                           heartbeat_age_s=hb_age)
+            if not healthy:
+                self.progress(f"{me.id}: autopilot link lost (position {pos_age:.1f} s old); "
+                              "HEARTBEAT withheld")
+        self.health.healthy = healthy
+        for cmd in bus.take_commands():
+            if cmd.body.name.value == "land":
+                self.progress(f"{me.id}: land requested by {cmd.sender}")
+                self.request_stop(f"land command from {cmd.sender}")
+                return
+        if pos is None:
+            return
+        meas = VerticalState(pos.altitude_m, pos.climb_rate_mps)
+        t = now - self.t_start
+        from swarm_service.mavlink.setpoints import HorizontalHoldGains, horizontal_hold_accel
+
+        a_n, a_e = horizontal_hold_accel(
+            pos.north_m, pos.east_m, pos.v_north_mps, pos.v_east_mps,
+            hold_north_m=self.hold[0], hold_east_m=self.hold[1],
+            gains=HorizontalHoldGains(1.0, 2.0, max(cfg.limits.horizontal_accel_mps2, 0.01)))
+        events: list[GainEvent] = []
+        ages: dict[str, float] = {}
+        if self.leader is not None:
+            a_up, v = self.leader.step(meas, t)
+            zeta: Array = v
+            hops: int | None = 0
+            role = Role.LEADER
+            ref = self.leader.reference(t)[0]
+            formation_error = meas.altitude_m - ref
+        else:
+            assert self.follower is not None
+            nb, hops, ages = self._neighbour_states(time.time())
+            regular = info.skipped_before == 0 and abs(info.dt_s - self.pr.Ts) < 0.5 * self.pr.Ts
+            out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
+            a_up = out.a_up_mps2
+            zeta = out.zeta
+            role = Role.FOLLOWER
+            lead = bus.latest(cfg.leader.id)
+            formation_error = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
+                               if lead is not None else float("nan"))
+            ref = (lead[0].body.altitude_m + me.offset_m) if lead is not None else float("nan")
+            if self.worker is not None:
+                if out.sample is not None:
+                    self.worker.submit(*out.sample)
+                events = self.worker.poll(t)
+                for ev in events:
+                    if ev.accepted:
+                        self.follower.set_gain(np.array(ev.new_K))
+        if healthy:
+            if link.send_accel_setpoint(a_n, a_e, a_up):
+                self.setpoints_sent += 1
+            if now - self.health.last_heartbeat_sent >= 1.0:
+                link.send_heartbeat()
+                self.health.last_heartbeat_sent = now
+        self.last_formation_error = formation_error
+        try:
+            bus.publish_state(State(role, tuple(float(v) for v in zeta), hops, meas.altitude_m,
+                                    meas.climb_rate_mps))
+        except SwarmError as e:
+            self.health.events.append(f"state not published: {e}")
+        for ev in events:
+            self.gain_events["accepted" if ev.accepted else "rejected"] += 1
+            if ev.accepted:
+                self.last_update_t = now
+            self.log.write("gain", **ev.__dict__)
+            try:
+                bus.publish_gain_event(BusGainEvent(ev.accepted, ev.reason, tuple(ev.old_K),
+                                                    tuple(ev.new_K), tuple(ev.theta),
+                                                    tuple(ev.diag_P), ev.elapsed_ms / 1e3))
+            except SwarmError as e:
+                self.health.events.append(f"gain event not published: {e}")
+        k = self._tick_count
+        period = cfg.timing.period_s
+        if k % max(1, round(1 / (self.opts.log_hz * period))) == 0:
+            self.log.write("telemetry", t_s=t, altitude_m=meas.altitude_m,
+                           climb_rate_mps=meas.climb_rate_mps, reference_m=ref,
+                           formation_error_m=formation_error, a_up_mps2=a_up,
+                           zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
+                           if self.loop.stats.exec_s else 0.0,
+                           lateness_ms=info.lateness_s * 1e3, healthy=healthy,
+                           K=(self.follower.K.ravel().tolist() if self.follower else []))
+        if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:
+            try:
+                bus.publish_telemetry(self.telemetry(ages, pos_age, hb_age, link))
+            except SwarmError as e:
+                self.health.events.append(f"telemetry not published: {e}")
+
+    def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
+                  link: Any) -> dict[str, Any]:
+        st = self.loop.stats
+        hb = link.last_heartbeat
+        w = self.worker.snapshot() if self.worker is not None else {}
+        fe = self.last_formation_error
+        now = self.clock()
+        K = self.follower.K if self.follower is not None else None
+        d: dict[str, Any] = {
+            "role": self.me.role, "mode": hb.mode_name if hb else "?",
+            "armed": bool(hb.armed) if hb else False,
+            "altitude_m": link.last_position.altitude_m if link.last_position else 0.0,
+            "formation_error_m": fe if fe is not None and math.isfinite(fe) else 0.0,
+            "ticks": st.ticks, "overruns": st.overruns, "skipped": st.skipped,
+            "tick_p50_ms": st.percentile("exec", 0.5) * 1e3,
+            "tick_p99_ms": st.percentile("exec", 0.99) * 1e3,
+            "tick_rate_hz": 1.0 / self.cfg.timing.period_s,
+            "deadline_misses": int(w.get("deadline_misses", 0)),
+            "gain_updates_accepted": int(w.get("accepted", 0)),
+            "gain_updates_rejected": int(sum(w.get("rejected", {}).values())),
+            "rejected_by_reason": dict(w.get("rejected", {})),
+            "learner_frozen": bool(w.get("frozen", False)),
+            "learner_dropped_samples": int(w.get("dropped_samples", 0)),
+            "last_update_age_s": (now - self.last_update_t) if self.last_update_t else -1.0,
+            "neighbour_age_s": {k: round(v, 3) for k, v in ages.items()},
+            "heartbeat_age_s": min(hb_age, 1e6), "position_age_s": min(pos_age, 1e6),
+            "healthy": self.health.healthy, "learner": self.cfg.learner.kind,
+            "bus_dropped": self._bus.counters().dropped_total,
+            "zenoh_alive": sorted(self._bus.alive()),
+        }
+        if K is not None:
+            d["K"] = K.ravel().tolist()
+            d["gain_rel_err"] = float(np.linalg.norm(K - self.K_star)
+                                      / np.linalg.norm(self.K_star))
+        return d
+
+    # ------------------------------------------------------------------ landing
+
+    def _land(self, link: Any) -> None:
+        me = self.me
+        self.progress(f"{me.id}: landing ({self.health.land_reason or 'loop ended'})")
+        self.log.write("land", reason=self.health.land_reason)
+        try:
+            link.land()
+            hb = link.wait_disarmed(60.0)
+            self.progress(f"{me.id}: landed and disarmed (mode {hb.mode_name})")
+        except SwarmError as e:
+            self.progress(f"{me.id}: landing not confirmed: {e}")
+            self.log.write("land_failed", error=str(e))
+
+
+def run_agent(cfg: SwarmConfig, opts: AgentOptions) -> int:
+    """Entry point used by the CLI; progress goes to stderr."""
+
+    def progress(s: str) -> None:
+        if not opts.quiet:
+            print(s, file=sys.stderr, flush=True)
+
+    agent = Agent(cfg, opts, progress=progress)
+    agent.install_signal_handlers()
+    return agent.run()
