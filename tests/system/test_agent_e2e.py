@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_config
 
 from swarm_service.agent.runlog import read_records
+
+from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
