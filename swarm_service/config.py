@@ -77,20 +77,32 @@ class LeaderProfile:
 @dataclass(frozen=True)
 class LearnerConfig:
     kind: LearnerKind = "rls"
-    mu: float = 0.99
-    warmup_samples: int = 40
-    min_samples_per_policy: int = 20
-    window_samples: int = 120
+    mu: float = 0.998
+    warmup_samples: int = 100
+    min_samples_per_policy: int = 40
+    window_samples: int = 1000
     deadline_s: float | None = None
     """Budget of one learner step [s]; default half the control period."""
-    exploration_u: float = 0.01
+    exploration_u: float = 0.2
     """Exploration amplitude added to u (units of u; a_z = b u) while learning."""
     qr_batch_s: float = 5.0
     """qr-solver: data window before its one batch update [s]."""
     inject_delay_ms: float = 0.0
     """Test-only: delay every learner step by this much (shows the deadline fallback)."""
-    max_consecutive_rejections: int = 25
+    max_consecutive_rejections: int = 60
     trust_region: float = 25.0
+    reference_radius: float = 0.5
+    """Candidates farther than this (relative) from the nominal Riccati gain are rejected."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The vertical Kalman filter and the actuator model the learner assumes."""
+
+    actuator_lag_s: float = 0.05
+    """First-order lag of the autopilot's acceleration response [s]; 0 = none (no filter)."""
+    sensor_noise_p_m: float = 0.005
+    sensor_noise_v_mps: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -134,12 +146,15 @@ class SwarmConfig:
     topology: TopologyConfig = field(default_factory=TopologyConfig)
     leader_profile: LeaderProfile = field(default_factory=LeaderProfile)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     limits: Limits = field(default_factory=Limits)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     problem: str = "altitude"
     Q_diag: tuple[float, ...] = (0.5, 5.0, 40.0, 20.0)
     R_diag: tuple[float, ...] = (1.0,)
+    Q_accel: float = 0.5
+    """Weight on the actual acceleration (lag state) when the actuator lag is modelled."""
     state_dir: str = "state"
     source: str = ""
 
@@ -285,23 +300,34 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     ln = top.section("learner")
     learner = LearnerConfig(
         kind=ln.get("kind", "str", "rls", choices=("rls", "rls-paper", "qr-solver", "fixed")),
-        mu=ln.get("mu", "float", 0.99, lo=0.0, hi=1.0, lo_open=True),
-        warmup_samples=ln.get("warmup_samples", "int", 40, lo=1, hi=100000),
-        min_samples_per_policy=ln.get("min_samples_per_policy", "int", 20, lo=1, hi=100000),
-        window_samples=ln.get("window_samples", "int", 120, lo=16, hi=100000),
+        mu=ln.get("mu", "float", 0.998, lo=0.0, hi=1.0, lo_open=True),
+        warmup_samples=ln.get("warmup_samples", "int", 100, lo=1, hi=100000),
+        min_samples_per_policy=ln.get("min_samples_per_policy", "int", 40, lo=1, hi=100000),
+        window_samples=ln.get("window_samples", "int", 1000, lo=16, hi=100000),
         deadline_s=ln.get("deadline_s", "float", None, lo=0.0, hi=10.0, lo_open=True),
-        exploration_u=ln.get("exploration_u", "float", 0.01, lo=0.0, hi=1.0),
+        exploration_u=ln.get("exploration_u", "float", 0.2, lo=0.0, hi=1.0),
         qr_batch_s=ln.get("qr_batch_s", "float", 5.0, lo=0.5, hi=600.0),
         inject_delay_ms=ln.get("inject_delay_ms", "float", 0.0, lo=0.0, hi=60000.0),
-        max_consecutive_rejections=ln.get("max_consecutive_rejections", "int", 25, lo=1,
+        max_consecutive_rejections=ln.get("max_consecutive_rejections", "int", 60, lo=1,
                                           hi=100000),
         trust_region=ln.get("trust_region", "float", 25.0, lo=0.0, hi=1e6, lo_open=True),
+        reference_radius=ln.get("reference_radius", "float", 0.5, lo=0.0, hi=1e6,
+                                lo_open=True),
     )
     ln.done()
+
+    es = top.section("estimator")
+    estimator = EstimatorConfig(
+        actuator_lag_s=es.get("actuator_lag_s", "float", 0.05, lo=0.0, hi=2.0),
+        sensor_noise_p_m=es.get("sensor_noise_p_m", "float", 0.005, lo=1e-5, hi=10.0),
+        sensor_noise_v_mps=es.get("sensor_noise_v_mps", "float", 0.01, lo=1e-5, hi=10.0),
+    )
+    es.done()
 
     w = top.section("weights")
     Q = w.get("Q_diag", "float_list", (0.5, 5.0, 40.0, 20.0))
     R = w.get("R_diag", "float_list", (1.0,))
+    Q_accel = w.get("Q_accel", "float", 0.5, lo=0.0, hi=1e6)
     w.done()
     if len(Q) != 4 or any(q < 0 for q in Q):
         raise ConfigError(f"weights.Q_diag: expected 4 non-negative numbers, found {list(Q)}")
@@ -422,8 +448,9 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
                               observer_gain=gain)
     top.done()
     return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
-                       leader_profile=profile, learner=learner, limits=limits, zenoh=zen,
-                       timing=timing, problem=problem, Q_diag=Q, R_diag=R,
+                       leader_profile=profile, learner=learner, estimator=estimator,
+                       limits=limits, zenoh=zen,
+                       timing=timing, problem=problem, Q_diag=Q, R_diag=R, Q_accel=Q_accel,
                        state_dir=state_dir, source=source)
 
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_service.control.estimator import VerticalKalman
 from swarm_service.control.linalg import Array
 from swarm_service.control.models import Problem, zoh
 from swarm_service.control.observer import ObserverStep
@@ -62,10 +63,14 @@ class FollowerOutput:
 class Exploration:
     """A bounded sum of sinusoids ``|e(t)| <= amplitude`` (persistent excitation)."""
 
-    def __init__(self, amplitude: float, seed: int, w_hi_rad_s: float, n: int = 8) -> None:
+    def __init__(self, amplitude: float, seed: int, w_hi_rad_s: float, n: int = 8,
+                 w_lo_rad_s: float = 0.3) -> None:
+        # Log-spaced frequencies over the closed-loop band (random phases): every agent gets
+        # the same spectral coverage.  Random frequencies sometimes left the low band empty,
+        # and then the position and integrator directions of the critic were not excited.
         rng = np.random.default_rng(seed)
         self.amplitude = amplitude
-        self.w = rng.uniform(0.5, max(w_hi_rad_s, 1.0), n)
+        self.w = np.geomspace(w_lo_rad_s, max(w_hi_rad_s, 2 * w_lo_rad_s), n)
         self.ph = rng.uniform(0.0, 2 * math.pi, n)
 
     def __call__(self, t: float) -> float:
@@ -78,8 +83,15 @@ class FollowerController:
     """The follower's digital controller (``altitude`` problem conventions)."""
 
     def __init__(self, problem: Problem, offset_m: float, K0: Array, a_up_max: float,
-                 a_down_max: float, exploration: Exploration) -> None:
+                 a_down_max: float, exploration: Exploration,
+                 estimator: VerticalKalman | None = None) -> None:
+        """``estimator`` (required when the plant has a lag state) filters the telemetry."""
         self.pr = problem
+        self.estimator = estimator
+        self.nx = problem.A.shape[0]
+        if self.nx != 2 and estimator is None:
+            raise ValueError("a plant with an actuator-lag state needs an estimator")
+        self._u_prev = 0.0
         self.offset_m = offset_m
         self.K = np.array(K0, dtype=np.float64).reshape(1, problem.n)
         self.a_up_max = a_up_max
@@ -110,7 +122,9 @@ class FollowerController:
         Without this the controller starts from ``z = 0``, i.e. it first drives the altitude
         towards 0 until its integrators have wound up to the operating point.
         """
-        x = np.array([meas.climb_rate_mps, meas.altitude_m])
+        if self.estimator is not None:
+            self.estimator.reset(meas.climb_rate_mps, meas.altitude_m)
+        x = self._state(meas, advance=False)
         zeta = self.zeta if self.zeta is not None else np.array(
             [meas.altitude_m - self.offset_m, 0.0])
         self.z = np.zeros(self.pr.q)
@@ -126,7 +140,7 @@ class FollowerController:
         K = np.array(K, dtype=np.float64).reshape(1, self.pr.n)
         if bumpless and self._prev is not None:
             chi_p = self._prev[0]
-            x = chi_p[: self.pr.A.shape[0]]
+            x = chi_p[: self.nx]
             u_now = float((-self.K @ np.concatenate([x, self.z]))[0])
             self.K = K
             self._z1_for(K, x, u_now)
@@ -139,7 +153,7 @@ class FollowerController:
         """One tick.  ``neighbours`` are ``(a_ij, ζ_j)``; ``regular`` is False when the tick
         came late or after a gap (its sample is then not given to the learner)."""
         pr = self.pr
-        x = np.array([meas.climb_rate_mps, meas.altitude_m])
+        x = self._state(meas, advance=True)
         sample = None
         if self._prev is not None:
             chi_p, u_p, xstar_p, usable = self._prev
@@ -163,11 +177,24 @@ class FollowerController:
         if not saturated:
             self.z = pr.internal_model_step(self.z, e_hat)
         self._prev = (chi, u, xstar, not saturated)
+        self._u_prev = float(u[0])
         return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]))
 
     def formation_point(self, zeta: Array) -> Array:
-        """``x* = (ζ_2, ζ_1 + d)``: the (climb rate, altitude) of the formation point."""
-        return np.array([zeta[1], zeta[0] + self.offset_m])
+        """``x* = (ζ_2, ζ_1 + d[, 0])``: climb rate, altitude (and acceleration) of the
+        formation point."""
+        xs = np.zeros(self.nx)
+        xs[0], xs[1] = zeta[1], zeta[0] + self.offset_m
+        return xs
+
+    def _state(self, meas: VerticalState, advance: bool) -> Array:
+        """Plant state: raw ``(V_z, P_z)``, or the filter's ``(V_z, P_z, a_z)``."""
+        if self.estimator is None:
+            return np.array([meas.climb_rate_mps, meas.altitude_m])
+        if not advance:
+            assert self.estimator.x is not None
+            return self.estimator.x.copy()
+        return self.estimator.step(meas.climb_rate_mps, meas.altitude_m, self._u_prev)
 
 
 class LeaderController:

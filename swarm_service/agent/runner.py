@@ -39,10 +39,16 @@ from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
 from swarm_service.agent.runlog import RunLog
 from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at
+from swarm_service.control.estimator import VerticalKalman
 from swarm_service.control.guard import GuardLimits
-from swarm_service.control.hdp import HdpPaperLearner, QPIConfig, QPILearner, lyapunov_value
+from swarm_service.control.hdp import (
+    HdpPaperLearner,
+    LstdQLearner,
+    QPIConfig,
+    lyapunov_value,
+)
 from swarm_service.control.linalg import Array
-from swarm_service.control.models import Problem, altitude
+from swarm_service.control.models import Problem, altitude, altitude_lagged, zoh
 from swarm_service.control.qr_solver import QRBatchLearner
 from swarm_service.control.riccati import dare
 from swarm_service.errors import SwarmError
@@ -51,9 +57,23 @@ Progress = Callable[[str], None]
 
 
 def build_problem(cfg: SwarmConfig) -> Problem:
-    """The follower's regulation problem from the config (``altitude`` conventions)."""
+    """The follower's regulation problem from the config (``altitude`` conventions; with the
+    actuator-lag state when ``estimator.actuator_lag_s > 0``)."""
+    tau = cfg.estimator.actuator_lag_s
+    q = cfg.Q_diag
+    if tau > 0:
+        pr = altitude_lagged(tau, Ts=cfg.timing.period_s)
+        return pr.with_(Q=np.diag([q[0], q[1], cfg.Q_accel, q[2], q[3]]), R=np.diag(cfg.R_diag))
     pr = altitude(Ts=cfg.timing.period_s)
-    return pr.with_(Q=np.diag(cfg.Q_diag), R=np.diag(cfg.R_diag))
+    return pr.with_(Q=np.diag(q), R=np.diag(cfg.R_diag))
+
+
+def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
+    if pr.A.shape[0] == 2:
+        return None
+    Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
+    es = cfg.estimator
+    return VerticalKalman(Ad, Bd, es.sensor_noise_p_m, es.sensor_noise_v_mps)
 
 
 def initial_gain(pr: Problem) -> Array:
@@ -66,7 +86,7 @@ def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
     lc = cfg.learner
     Ad, Bd = pr.discrete
     if lc.kind == "rls":
-        return QPILearner(pr.Qd, pr.Rd, K0, QPIConfig(
+        return LstdQLearner(pr.Qd, pr.Rd, K0, QPIConfig(
             mu=lc.mu, warmup=lc.warmup_samples, min_samples_per_policy=lc.min_samples_per_policy,
             window=lc.window_samples))
     if lc.kind == "rls-paper":
@@ -248,7 +268,7 @@ class Agent:
                 K = np.array(stored.payload["K"], dtype=np.float64).reshape(1, pr.n)
                 if not np.all(np.isfinite(K)):
                     raise ValueError("non-finite")
-                if isinstance(learner, QPILearner) and stored.payload.get("learner", {}).get(
+                if isinstance(learner, LstdQLearner) and stored.payload.get("learner", {}).get(
                         "kind") == learner.kind:
                     learner.restore(stored.payload["learner"])
                 elif learner is not None:
@@ -266,7 +286,8 @@ class Agent:
         expl = Exploration(cfg.learner.exploration_u if learner is not None else 0.0, seed,
                            w_hi)
         self.follower = FollowerController(pr, me.offset_m, K0, lim.accel_up_mps2,
-                                           lim.accel_down_mps2, expl)
+                                           lim.accel_down_mps2, expl,
+                                           build_estimator(cfg, pr))
         self.follower.initialise(meas)
         if learner is not None:
             deadline = cfg.learner.deadline_s or 0.5 * cfg.timing.period_s
@@ -275,12 +296,14 @@ class Agent:
             def persist(lr: Learner) -> None:
                 payload: dict[str, Any] = {"K": np.asarray(lr.K).ravel().tolist(),
                                            "kind": lr.kind}
-                if isinstance(lr, QPILearner):
+                if isinstance(lr, LstdQLearner):
                     payload["learner"] = lr.state()
                 self.store.save(payload)
 
             self.worker = LearnerWorker(
-                learner, Ad, Bd, GuardLimits(trust_region=cfg.learner.trust_region),
+                learner, Ad, Bd, GuardLimits(trust_region=cfg.learner.trust_region,
+                                             reference_K=self.K_star,
+                                             reference_radius=cfg.learner.reference_radius),
                 deadline, self.clock, cfg.learner.max_consecutive_rejections,
                 cfg.learner.inject_delay_ms / 1e3, on_accepted=persist)
 

@@ -20,7 +20,7 @@ REJECT_REASONS: tuple[RejectReason, ...] = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GuardLimits:
     """Named bounds of the candidate test."""
 
@@ -30,6 +30,12 @@ class GuardLimits:
     """Largest accepted relative gain change ``||K_new - K_old|| / ||K_old||`` in one update."""
     max_gain_norm: float = 1e4
     """Gains above this norm are treated as diverged."""
+    reference_K: Array | None = None
+    """Model-based reference gain (the Riccati gain of the nominal model), if any."""
+    reference_radius: float = 0.5
+    """Largest accepted relative distance ``||K_new - K_ref|| / ||K_ref||`` from the reference:
+    the learner may adapt the gain to the real vehicle, but not wander off to a gain the
+    nominal design would never fly (a biased critic under coloured disturbances does)."""
 
 
 def check_candidate(
@@ -52,4 +58,8 @@ def check_candidate(
     k_old = float(np.linalg.norm(K_old))
     if k_old > 0 and float(np.linalg.norm(K_new - K_old)) / k_old > limits.trust_region:
         return "trust_region"
+    if limits.reference_K is not None:
+        k_ref = float(np.linalg.norm(limits.reference_K))
+        if float(np.linalg.norm(K_new - limits.reference_K)) > limits.reference_radius * k_ref:
+            return "trust_region"
     return None

@@ -222,3 +222,147 @@ def lyapunov_value(Ad: Array, Bd: Array, Qd: Array, Rd: Array, K: Array,
 
     Ak = math.sqrt(gamma) * (Ad - Bd @ K)
     return sym(sla.solve_discrete_lyapunov(Ak.T, Qd + K.T @ Rd @ K))
+
+
+class LstdQLearner:
+    """Q-function policy iteration whose critic is LSTD-Q on the QR-RLS array (``rls``).
+
+    Why not the Bellman-residual form of :class:`QPILearner`: regressing ``r`` on
+    ``kron(z) - kron(z+)`` is biased as soon as the successor is noisy (it is the classic
+    "double sampling" bias; on the mock's sensors it never yields a positive-definite critic).
+    LSTD keeps the paper's HDP target ``d = r + Q(z+)`` with the regressor ``kron(z)`` only, and
+    solves for the fixed point of that target instead of iterating it:
+
+    * the QR-RLS array of eqs. (23)-(34) runs on the features ``f = [kron(z); 1]`` with the
+      target ``r`` (``Φ^{H/2}`` and ``ω`` exactly as in the paper, forgetting factor ``μ``);
+    * beside it, the weighted cross-correlation ``C = Σ μ^{N-k} f_k f'_kᵀ`` with the successor
+      features ``f' = [kron(z+, -K z+); 0]`` (streamed; rebuilt from a window of recent
+      samples when the policy changes — the data are off-policy);
+    * the fixed point ``(ΦᴴΦ - C) w = Φᴴ ω`` is solved as ``(Φ^{H/2} - Φ^{-1/2} C) w = ω``:
+      one forward substitution and one Householder QR solve, no inverse, no normal equations;
+    * the constant feature carries the average cost ``ρ`` (so ``γ = 1`` stays unbiased under
+      noise: ``Q(z) - Q(z+) + ρ = r``).
+
+    With exact data it returns exactly the Q-function of the evaluated policy; under process
+    noise it is consistent (the instrument ``f_k`` is independent of the noise at ``k+1``).
+    Policy improvement and the guards are as for :class:`QPILearner`.
+    """
+
+    kind = "rls"
+
+    def __init__(self, Qd: Array, Rd: Array, K0: Array, cfg: QPIConfig | None = None) -> None:
+        self.cfg = cfg or QPIConfig()
+        self.Qd, self.Rd = np.asarray(Qd, float), np.asarray(Rd, float)
+        self.n = self.Qd.shape[0]
+        self.m = self.Rd.shape[0]
+        self.nz = self.n + self.m
+        self.nf = n_quad(self.nz) + 1
+        self.K = np.array(K0, dtype=np.float64).reshape(self.m, self.n)
+        self.rls = QRRLS(self.nf, self.cfg.mu, self.cfg.delta)
+        self.C = np.zeros((self.nf, self.nf))
+        self.buf: deque[tuple[Array, Array, Array]] = deque(maxlen=self.cfg.window)
+        self.samples = 0
+        self.since_policy = 0
+        self.iterations = 0
+        self.rho = 0.0
+
+    def _succ_features(self, xi_next: Array) -> Array:
+        z_next = np.concatenate([xi_next, -self.K @ xi_next])
+        return np.concatenate([quad_basis(z_next), [0.0]])
+
+    def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None:
+        xi, u, xi_next = (np.asarray(a, float).reshape(-1) for a in (xi, u, xi_next))
+        f = np.concatenate([quad_basis(np.concatenate([xi, u])), [1.0]])
+        r = float(xi @ self.Qd @ xi + u @ self.Rd @ u)
+        self.rls.update(f.tolist(), r)
+        fp = self._succ_features(xi_next)
+        self.C *= self.cfg.mu
+        self.C += np.outer(f, fp)
+        self.buf.append((f, xi_next, np.array([r])))
+        self.samples += 1
+        self.since_policy += 1
+        if self.samples < self.cfg.warmup or self.since_policy < self.cfg.min_samples_per_policy:
+            return None
+        return self._propose()
+
+    def solve(self) -> Array | None:
+        """The LSTD fixed point ``w = [θ; ρ]`` (None while unexcited or singular)."""
+        import scipy.linalg as sla
+
+        Rm = np.array(self.rls.R)
+        if np.min(np.abs(np.diag(Rm))) <= 0.0:
+            return None
+        w = np.array(self.rls.w)
+        RtC = sla.solve_triangular(Rm.T, self.C, lower=True)  # Φ^{-1/2} C
+        M = Rm - RtC
+        Qm, Rq = np.linalg.qr(M)  # Householder (LAPACK geqrf)
+        d = np.abs(np.diag(Rq))
+        if d.min() <= 1e-12 * d.max():
+            return None
+        sol = sla.solve_triangular(Rq, Qm.T @ w, lower=False)
+        return sol if np.all(np.isfinite(sol)) else None
+
+    def _propose(self) -> Candidate | None:
+        sol = self.solve()
+        if sol is None:
+            return None
+        theta, self.rho = sol[:-1], float(sol[-1])
+        H = P_of_theta(theta, self.nz)
+        Hxx, Hux, Huu = H[: self.n, : self.n], H[self.n :, : self.n], H[self.n :, self.n :]
+        try:
+            K_new = np.linalg.solve(Huu, Hux)
+        except np.linalg.LinAlgError:
+            return None
+        T = np.vstack([np.eye(self.n), -self.K])
+        P = sym(T.T @ H @ T)
+        change = float(np.linalg.norm(K_new - self.K) / max(float(np.linalg.norm(self.K)), 1e-12))
+        self.since_policy = 0
+        if change < self.cfg.min_change:
+            return None
+        return Candidate(K_new, P, theta, self.samples,
+                         {"change": change, "rho": self.rho,
+                          "hxx_min_eig": float(np.min(np.linalg.eigvalsh(sym(Hxx))))})
+
+    def _rebuild_C(self) -> None:
+        if not self.buf:
+            self.C[:] = 0.0
+            return
+        F = np.array([b[0] for b in self.buf])
+        FP = np.array([self._succ_features(b[1]) for b in self.buf])
+        wts = self.cfg.mu ** np.arange(len(self.buf) - 1, -1, -1)
+        self.C = (F * wts[:, None]).T @ FP
+
+    def accept(self, c: Candidate) -> None:
+        """Switch policy; the successor features of the window are recomputed for it."""
+        self.K = np.array(c.K)
+        self.iterations += 1
+        self._rebuild_C()
+        self.since_policy = 0
+
+    def reject(self, c: Candidate) -> None:
+        """Keep the policy and keep evaluating it."""
+
+    def value_matrix(self) -> Array | None:
+        sol = self.solve()
+        if sol is None:
+            return None
+        H = P_of_theta(sol[:-1], self.nz)
+        T = np.vstack([np.eye(self.n), -self.K])
+        return sym(T.T @ H @ T)
+
+    def state(self) -> dict[str, Any]:
+        return {"kind": self.kind, "K": self.K.tolist(), "rls": self.rls.state(),
+                "C": self.C.tolist(), "samples": self.samples, "iterations": self.iterations}
+
+    def restore(self, s: dict[str, Any]) -> None:
+        K = np.array(s["K"], dtype=np.float64).reshape(self.m, self.n)
+        C = np.array(s["C"], dtype=np.float64)
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(C))) or C.shape != self.C.shape:
+            raise ValueError("stored learner state is not finite or has the wrong shape")
+        rls = QRRLS.from_state(s["rls"])
+        if rls.n != self.nf:
+            raise ValueError("stored critic has the wrong size")
+        self.K, self.C, self.rls = K, C, rls
+        self.samples = int(s.get("samples", 0))
+        self.iterations = int(s.get("iterations", 0))
+        self.since_policy = 0

@@ -347,3 +347,23 @@ class BoundedGust:
         for f, ph, w in zip(self.freqs_hz, self.phases, self.weights, strict=True):
             s += w * np.sin(2 * np.pi * f * t + ph)
         return self.W * s
+
+
+def altitude_lagged(tau_s: float, params: DroneParams | None = None, Ts: float = 0.05,
+                    q_accel: float = 0.0) -> Problem:
+    """The ``altitude`` problem with a first-order actuator lag, as a real autopilot has.
+
+    Plant states ``(V_z, P_z, a_z)``: ``dV_z/dt = a_z``, ``dP_z/dt = V_z``,
+    ``da_z/dt = (b u - a_z) / τ``.  At 20 Hz a lag of 50 ms (the mock's default
+    ``SIM_ACT_TAU``; ArduCopter's vertical acceleration loop is of the same order) is a whole
+    sample: without the lag state the regulator state is not Markov, and a learner that
+    assumes it converges to a wrong gain (measured: 2.4x off even without noise).  ``Q`` is
+    the ``altitude`` weights with ``q_accel`` on ``a_z``; the augmented ``P`` is 5x5.
+    """
+    base = altitude(params, Ts)
+    p = params or DroneParams()
+    A = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0 / tau_s]])
+    B = np.array([[0.0], [0.0], [p.b / tau_s]])
+    Q = np.diag([0.5, 5.0, q_accel, 40.0, 20.0])
+    return base.with_(name="altitude-lagged", A=A, B=B, C=np.array([[0.0, 1.0, 0.0]]), Q=Q,
+                      doc=f"altitude with a {tau_s:g} s actuator lag (5 states)")

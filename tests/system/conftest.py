@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -13,39 +14,40 @@ from pathlib import Path
 
 import pytest
 
+_rng = random.Random()
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket() as t:
+        try:
+            t.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
 
 def free_port_block(n: int, stride: int = 10) -> int:
-    """A base port such that base + stride*i (i < n) are all free on loopback right now."""
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + stride * n > 65000:
-            continue
-        ok = True
-        for i in range(n):
-            with socket.socket() as t:
-                try:
-                    t.bind(("127.0.0.1", base + stride * i))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
+    """A base port such that base + stride*i (i < n) are all free on loopback right now.
+
+    Ports are drawn below Linux's ephemeral range (32768-60999), so that an outgoing
+    connection made meanwhile by another process cannot take one of them before the
+    process under test binds it.
+    """
+    for _ in range(500):
+        base = _rng.randrange(20000, 32000 - stride * n)
+        if all(_bindable(base + stride * i) for i in range(n)):
             return base
     raise RuntimeError("no free port block")
 
 
 def free_ports(n: int) -> list[int]:
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    """``n`` distinct free loopback ports below the ephemeral range."""
+    out: list[int] = []
+    while len(out) < n:
+        p = _rng.randrange(20000, 32000)
+        if p not in out and p % 10 != 0 and _bindable(p):
+            out.append(p)
+    return out
 
 
 def write_config(path: Path, mock_base: int, zports: list[int], n_followers: int = 2,

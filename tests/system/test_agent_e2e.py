@@ -57,11 +57,46 @@ def rms_tail(recs: list[dict], last_s: float) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
-def test_three_agents_hold_formation_and_land_on_sigterm(tmp_path, procs):
-    logs = fly(tmp_path, procs, 25.0)
+def true_riccati_gain() -> np.ndarray:
+    """Riccati gain of the mock's *true* vertical model, from its default parameters: the
+    paper's b, the thrust lag SIM_ACT_TAU and the linear drag SIM_DRAG_LIN / SIM_MASS_KG
+    (which the agent's nominal model does not have)."""
+    from sitl_mock.params import PARAM_BY_NAME
+    from swarm_service.control.models import altitude_lagged
+    from swarm_service.control.riccati import dare
+
+    tau = PARAM_BY_NAME["SIM_ACT_TAU"].default
+    drag = PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default
+    pr = altitude_lagged(tau, q_accel=0.5)
+    A = pr.A.copy()
+    A[0, 0] = -drag
+    true = pr.with_(A=A)
+    return dare(*true.discrete, true.Qd, true.Rd).K
+
+
+GAIN_TOLERANCE = 0.5
+"""Stated tolerance: after 80 s of flight under the mock's default noise, lag, drag and gusts
+the learned gain is within 50 % (relative Frobenius) of the true Riccati gain and closer to it
+than the initial gain K0 (which is ~84 % off).  Measured runs: 3 % to 17 %, one run at 96 %
+before the reference trust region existed (see the issue note)."""
+
+
+def test_three_agents_learn_hold_formation_and_land_on_sigterm(tmp_path, procs):
+    logs = fly(tmp_path, procs, 80.0)
+    K_true = true_riccati_gain()
     for aid in ("f1", "f2"):
         recs = logs[aid]
-        assert rms_tail(recs, 10.0) <= 0.05, aid
+        assert rms_tail(recs, 20.0) <= 0.05, aid
+        gains = [r for r in recs if r["type"] == "gain"]
+        assert any(g["accepted"] for g in gains), f"{aid}: no accepted gain update"
+        K = np.array([r for r in recs if r["type"] == "telemetry"][-1]["K"])
+        err = float(np.linalg.norm(K - K_true) / np.linalg.norm(K_true))
+        print(f"{aid}: final gain {np.round(K, 3).tolist()} vs true {np.round(K_true, 3).tolist()}"
+              f" -> relative error {err:.3f}; formation RMS {rms_tail(recs, 20.0) * 100:.2f} cm")
+        K0 = np.array(next(r for r in recs if r["type"] == "telemetry")["K"])
+        err0 = float(np.linalg.norm(K0 - K_true) / np.linalg.norm(K_true))
+        assert err <= GAIN_TOLERANCE, aid
+        assert err < err0, f"{aid}: learning did not move the gain towards the truth"
         kinds = {r["type"] for r in recs}
         assert {"start", "telemetry", "land", "stop"} <= kinds
         land = next(r for r in recs if r["type"] == "land")

@@ -265,3 +265,47 @@ def test_worker_thread_error_does_not_raise_into_the_tick():
         t.wait(0.2)
         assert w.poll(0.0) == []
     assert isinstance(w.error, RuntimeError)
+
+
+def test_kalman_filter_reduces_sensor_noise_and_tracks_the_lag_state():
+    from swarm_service.control.estimator import VerticalKalman
+    from swarm_service.control.models import altitude_lagged
+
+    pr = altitude_lagged(0.05)
+    Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
+    kf = VerticalKalman(Ad, Bd, 0.005, 0.01)
+    rng = np.random.default_rng(0)
+    s = np.array([0.0, 2.0, 0.0])
+    err_raw, err_kf = [], []
+    u_prev = 0.0
+    for k in range(2000):
+        u = 0.05 * np.sin(0.5 * k * pr.Ts)
+        v_m, p_m = s[0] + 0.01 * rng.normal(), s[1] + 0.005 * rng.normal()
+        xh = kf.step(v_m, p_m, u_prev=u_prev)
+        if k > 100:
+            err_raw.append(v_m - s[0])
+            err_kf.append(xh[0] - s[0])
+        s = Ad @ s + Bd[:, 0] * u
+        u_prev = u
+    assert np.std(err_kf) < 0.8 * np.std(err_raw)
+
+
+def test_follower_with_lag_state_settles_in_formation():
+    from swarm_service.control.estimator import VerticalKalman
+    from swarm_service.control.models import altitude_lagged
+
+    pr = altitude_lagged(0.05, q_accel=0.5)
+    K = dare(*pr.discrete, pr.Qd, pr.Rd).K
+    Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
+    fc = FollowerController(pr, 1.0, K, 4.0, 4.0, Exploration(0.0, 1, 10.0),
+                            VerticalKalman(Ad, Bd, 0.001, 0.001))
+    s = np.array([0.0, 3.3, 0.0])
+    fc.initialise(VerticalState(s[1], s[0]))
+    for k in range(300):
+        out = fc.step(VerticalState(s[1], s[0]), pr.Ts, k * pr.Ts,
+                      [(5.0, np.array([2.0, 0.0]))])
+        s = Ad @ s + Bd[:, 0] * (out.a_up_mps2 / pr.b)
+    assert s[1] == pytest.approx(3.0, abs=5e-3)
+    xi, u, xn = out.sample
+    A5, B5 = pr.discrete
+    np.testing.assert_allclose(xn, A5 @ xi + B5 @ u, atol=2e-3)  # filter is near-exact here
