@@ -87,7 +87,7 @@ class LearnerWorker:
     def __init__(self, learner: Learner, Ad: Array, Bd: Array, limits: GuardLimits,
                  deadline_s: float, clock: Clock, max_consecutive_rejections: int = 25,
                  inject_delay_s: float = 0.0, on_accepted: Callable[[Learner], None] | None = None,
-                 queue_size: int = 4) -> None:
+                 queue_size: int = 4, sleep: Callable[[float], None] = time.sleep) -> None:
         self.learner = learner
         self.Ad, self.Bd, self.limits = Ad, Bd, limits
         self.deadline_s = deadline_s
@@ -95,6 +95,7 @@ class LearnerWorker:
         self.inject_delay_s = inject_delay_s
         self.max_rej = max_consecutive_rejections
         self.on_accepted = on_accepted
+        self._sleep = sleep
         self.K = np.array(learner.K)
         self.counters = LearnerCounters()
         self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
@@ -161,7 +162,7 @@ class LearnerWorker:
                     return
                 xi, u, xi_next, t_sub = item
                 if self.inject_delay_s > 0:
-                    time.sleep(self.inject_delay_s)
+                    self._sleep(self.inject_delay_s)
                 c = self.learner.observe(xi, u, xi_next)
                 reason: RejectReason | None = None
                 if c is not None:

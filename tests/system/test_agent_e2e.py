@@ -16,8 +16,17 @@ from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_con
 pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
 
-def fly(tmp_path: Path, procs: Procs, seconds: float, agent_args: tuple[str, ...] = ()
-        ) -> dict[str, list[dict]]:
+def land_via_zenoh(zports: list[int], target: str) -> bool:
+    """Send a ``land`` command to ``target`` as the operator, over a real Zenoh session."""
+    from swarm_service.bus import BusConfig, Command, CommandName, SwarmWatcher, parse_endpoints
+
+    cfg = BusConfig(connect=tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zports])))
+    with SwarmWatcher(cfg, swarm="t", members=["leader", "f1", "f2"]) as w:
+        return w.send_command(target, Command(CommandName.LAND), timeout_s=10.0)
+
+
+def fly(tmp_path: Path, procs: Procs, seconds: float, agent_args: tuple[str, ...] = (),
+        land_via_command: str | None = None) -> dict[str, list[dict]]:
     base = free_port_block(3)
     zp = free_ports(3)
     cfg = write_config(tmp_path / "swarm.toml", base, zp)
@@ -43,11 +52,17 @@ def fly(tmp_path: Path, procs: Procs, seconds: float, agent_args: tuple[str, ...
     else:
         raise AssertionError("agents did not fly long enough: "
                              + (tmp_path / "f1.log").read_text()[-2000:])
+    if land_via_command is not None:
+        assert land_via_zenoh(zp, land_via_command)
+        assert agents[land_via_command].wait(60) == 0
     for p in agents.values():
-        p.send_signal(signal.SIGTERM)
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
     for aid, p in agents.items():
         assert p.wait(60) == 0, (tmp_path / f"{aid}.log").read_text()[-2000:]
-    return {aid: read_records(tmp_path / f"{aid}.jsonl") for aid in agents}
+    out = {aid: read_records(tmp_path / f"{aid}.jsonl") for aid in agents}
+    fly.last = (cfg, tmp_path)  # type: ignore[attr-defined]
+    return out
 
 
 def rms_tail(recs: list[dict], last_s: float) -> float:
@@ -81,8 +96,8 @@ than the initial gain K0 (which is ~84 % off).  Measured runs: 3 % to 17 %, one 
 before the reference trust region existed (see the issue note)."""
 
 
-def test_three_agents_learn_hold_formation_and_land_on_sigterm(tmp_path, procs):
-    logs = fly(tmp_path, procs, 80.0)
+def test_three_agents_learn_hold_formation_land_and_resume_the_stored_gain(tmp_path, procs):
+    logs = fly(tmp_path, procs, 80.0, land_via_command="f2")
     K_true = true_riccati_gain()
     for aid in ("f1", "f2"):
         recs = logs[aid]
@@ -97,10 +112,26 @@ def test_three_agents_learn_hold_formation_and_land_on_sigterm(tmp_path, procs):
         err0 = float(np.linalg.norm(K0 - K_true) / np.linalg.norm(K_true))
         assert err <= GAIN_TOLERANCE, aid
         assert err < err0, f"{aid}: learning did not move the gain towards the truth"
-        kinds = {r["type"] for r in recs}
-        assert {"start", "telemetry", "land", "stop"} <= kinds
+        assert {"start", "telemetry", "land", "stop"} <= {r["type"] for r in recs}
         land = next(r for r in recs if r["type"] == "land")
-        assert land["reason"] == "SIGTERM"
+        assert land["reason"] == ("land command from operator" if aid == "f2" else "SIGTERM")
+    # a restarted follower resumes its stored gain and says so
+    cfg, _ = fly.last  # type: ignore[attr-defined]
+    stored = np.array(next(r for r in reversed(logs["f1"])
+                           if r["type"] == "gain" and r["accepted"])["new_K"])
+    p = procs.start("f1-again", [*SWARM, "agent", "--config", str(cfg), "--id", "f1", "--log",
+                                 str(tmp_path / "f1-again.jsonl")], tmp_path / "f1-again.log")
+    deadline = time.monotonic() + 60
+    resume = None
+    while resume is None and time.monotonic() < deadline:
+        assert p.poll() is None, (tmp_path / "f1-again.log").read_text()
+        f = tmp_path / "f1-again.jsonl"
+        resume = next((r for r in read_records(f) if r["type"] == "resume"), None) \
+            if f.exists() else None
+        time.sleep(0.5)
+    assert resume is not None, (tmp_path / "f1-again.log").read_text()
+    np.testing.assert_allclose(resume["K"], stored.ravel(), rtol=1e-9)
+    assert "resumed stored gain" in (tmp_path / "f1-again.log").read_text()
     lead = [r for r in logs["leader"] if r["type"] == "telemetry"]
     # the leader flew its A->B->A profile: it climbed towards 3 m
     assert max(r["altitude_m"] for r in lead) > 2.3

@@ -309,3 +309,45 @@ def test_follower_with_lag_state_settles_in_formation():
     xi, u, xn = out.sample
     A5, B5 = pr.discrete
     np.testing.assert_allclose(xn, A5 @ xi + B5 @ u, atol=2e-3)  # filter is near-exact here
+
+
+def test_deadline_fallback_with_a_fake_clock():
+    """The worker's lateness is judged on the injected clock: a fake clock that the injected
+    delay advances makes every step exactly 40 ms late against a 25 ms budget."""
+    lock = threading.Lock()
+
+    class Clock:
+        t = 0.0
+
+        def __call__(self):
+            with lock:
+                return self.t
+
+        def sleep(self, s):
+            with lock:
+                self.t += s
+
+    c = Clock()
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    K0 = initial_gain(pr, discrete=True)
+    learner = QPILearner(pr.Qd, pr.Rd, K0, QPIConfig(warmup=5, min_samples_per_policy=5))
+    w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 0.025, c, inject_delay_s=0.04,
+                      sleep=c.sleep, queue_size=1000)
+    rng = np.random.default_rng(0)
+    xi = np.array([0.0, 0.3, 0.0, 0.0])
+    events = []
+    with w:
+        for _ in range(40):
+            u = -K0 @ xi + 0.05 * rng.normal(size=1)
+            xn = Ad @ xi + Bd @ u
+            w.submit(xi, u, xn)
+            xi = xn
+        deadline = time.monotonic() + 5
+        while w.counters.steps < 40 and time.monotonic() < deadline:
+            events += w.poll(c())
+            time.sleep(0.005)
+    assert w.counters.steps == 40
+    assert w.counters.deadline_misses == 40  # every step: 40 ms of (fake) work > 25 ms
+    assert events and all(e.reason == "late" for e in events)
+    np.testing.assert_array_equal(w.K, K0)
