@@ -523,7 +523,10 @@ def _members(text: str) -> tuple[str, ...]:
     if not names:
         raise ConfigError("--members: expected a comma-separated list of agent ids")
     for n in names:
-        validate_name("--members", n)
+        try:
+            validate_name("--members", n)
+        except ValueError as e:  # InvalidNameError: a bad argument, said as a config error
+            raise ConfigError(str(e)) from None
     if len(set(names)) != len(names):
         raise ConfigError(f"--members: duplicate agent id in {text!r}")
     return names
@@ -552,7 +555,10 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
             raise ConfigError("give --config FILE, or both --swarm NAME and --members a,b,c")
         swarm = args.swarm
         members = _members(args.members)
-    validate_name("--swarm", swarm)
+    try:
+        validate_name("--swarm", swarm)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if args.connect:
         connect = list(args.connect)  # explicit endpoints replace the config's
     if not args.interval_s > 0 or not math.isfinite(args.interval_s):
