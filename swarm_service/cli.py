@@ -40,6 +40,42 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument("--state-dir", metavar="DIR", help="gain store root (default: config)")
     a.add_argument("--log", metavar="FILE", help="run log (JSON lines)")
     a.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    d = sub.add_parser("demo", help="fly a simulated swarm end to end on embedded defaults",
+                       description="Start sitl-mock and one agent per drone (Zenoh peers on "
+                                   "loopback), fly the altitude scenario, land, summarise.")
+    d.add_argument("--drones", type=int, default=3, help="number of drones (default 3)")
+    d.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="flight time once airborne [s] (default 60)")
+    d.add_argument("--learner", choices=("rls", "rls-paper", "qr-solver", "fixed"),
+                   default="rls", help="learner kind (default rls)")
+    d.add_argument("--period-s", type=float, default=0.05, metavar="S",
+                   help="control period (default 0.05)")
+    d.add_argument("--inject-learner-delay-ms", type=float, metavar="MS",
+                   help="test only: delay every learner step")
+    d.add_argument("--run-dir", metavar="DIR", help="run folder (default runs/demo-<time>)")
+    d.add_argument("--seed", type=int, help="seed for ports and the mock")
+    d.add_argument("--json", action="store_true", help="print the summary as one JSON document")
+    d.add_argument("--no-live", action="store_true", help="no live view")
+
+    la = sub.add_parser("launch", help="run and supervise every agent of a config",
+                        description="Start one agent per drone (and the mock if asked), "
+                                    "restart crashed agents, land everyone on SIGINT/SIGTERM.")
+    la.add_argument("config", metavar="SWARM.TOML")
+    la.add_argument("--with-mock", action="store_true", help="also start sitl-mock")
+    la.add_argument("--run-dir", metavar="DIR", help="where logs go (default runs/<name>-<time>)")
+    la.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
+                    help="extra argument for every agent (repeatable)")
+
+    rp = sub.add_parser("report", help="render the summary and plots of a run folder again")
+    rp.add_argument("run_dir", metavar="RUN_DIR")
+    rp.add_argument("--json", action="store_true")
+    try:
+        from swarm_service.ops import monitor
+    except ImportError:  # pragma: no cover - the monitor module is optional at build time
+        pass
+    else:
+        monitor.add_parser(sub)
     return p
 
 
@@ -88,6 +124,30 @@ def main(argv: Sequence[str] | None = None) -> int:
             return reproduce.main(args.json, args.plots, args.seed)
         if args.cmd == "agent":
             return _agent(args)
+        if args.cmd == "demo":
+            from pathlib import Path
+
+            from swarm_service.ops.demo import run_demo
+
+            return run_demo(args.drones, args.duration, args.learner, args.period_s,
+                            args.inject_learner_delay_ms,
+                            Path(args.run_dir) if args.run_dir else None, args.json, args.seed,
+                            live=not args.no_live)
+        if args.cmd == "launch":
+            from pathlib import Path
+
+            from swarm_service.ops.demo import run_launch
+
+            return run_launch(args.config, args.with_mock,
+                              Path(args.run_dir) if args.run_dir else None, args.agent_arg)
+        if args.cmd == "report":
+            from swarm_service.ops.report import report_main
+
+            return report_main(args.run_dir, args.json)
+        if args.cmd == "monitor":
+            from swarm_service.ops import monitor
+
+            return monitor.run(args)
     except SwarmError as e:
         print(f"swarm {args.cmd}: error: {e}", file=sys.stderr)
         return 2

@@ -224,12 +224,22 @@ class Agent:
                     if self._stop_requested.is_set():
                         raise KeyboardInterrupt
 
-                try:
-                    pos = link.prepare_for_flight(start_alt, cfg.timing.ready_timeout_s, prep)
-                except KeyboardInterrupt:
-                    self.log.write("stop", reason="stopped before take-off")
-                    self.log.close()
-                    return 130
+                pos = self._airborne_already(link)
+                if pos is not None:
+                    # A restarted agent over a vehicle that is still flying: take over where
+                    # it is (armed, GUIDED, airborne) instead of insisting on the start
+                    # altitude; anything else goes through the normal preparation.
+                    self.progress(f"{me.id}: vehicle already airborne in GUIDED at "
+                                  f"{pos.altitude_m:.2f} m; taking over in flight")
+                    self.log.write("takeover", altitude_m=pos.altitude_m)
+                else:
+                    try:
+                        pos = link.prepare_for_flight(start_alt, cfg.timing.ready_timeout_s,
+                                                      prep)
+                    except KeyboardInterrupt:
+                        self.log.write("stop", reason="stopped before take-off")
+                        self.log.close()
+                        return 130
                 self.hold = (me.hold_north_m if me.hold_north_m is not None else pos.north_m,
                              me.hold_east_m if me.hold_east_m is not None else pos.east_m)
                 self.progress(f"{me.id}: airborne at {pos.altitude_m:.2f} m; control loop "
@@ -248,6 +258,17 @@ class Agent:
         return 0
 
     # ------------------------------------------------------------------ setup
+
+    def _airborne_already(self, link: Any) -> Any:
+        """The current position if the vehicle is armed, in GUIDED and above the minimum
+        altitude (re-read from fresh telemetry, never assumed), else None."""
+        t_end = self.clock() + 3.0
+        while link.last_position is None and self.clock() < t_end:
+            link.poll(0.1)
+        hb, pos = link.last_heartbeat, link.last_position
+        if hb is None or pos is None or not hb.armed or not link.in_guided_mode():
+            return None
+        return pos if pos.altitude_m > self.cfg.limits.min_altitude_m else None
 
     def _setup_controller(self, meas: VerticalState) -> None:
         cfg, me, lim = self.cfg, self.me, self.cfg.limits
@@ -434,12 +455,21 @@ class Agent:
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
-                           K=(self.follower.K.ravel().tolist() if self.follower else []))
+                           K=(self.follower.K.ravel().tolist() if self.follower else []),
+                           **self._counters())
         if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:
             try:
                 bus.publish_telemetry(self.telemetry(ages, pos_age, hb_age, link))
             except SwarmError as e:
                 self.health.events.append(f"telemetry not published: {e}")
+
+    def _counters(self) -> dict[str, Any]:
+        w = self.worker.snapshot() if self.worker is not None else {}
+        return {"deadline_misses": int(w.get("deadline_misses", 0)),
+                "gain_updates_accepted": int(w.get("accepted", 0)),
+                "rejected_by_reason": dict(w.get("rejected", {})),
+                "learner_frozen": bool(w.get("frozen", False)),
+                "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped}
 
     def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
                   link: Any) -> dict[str, Any]:

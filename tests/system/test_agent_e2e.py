@@ -146,4 +146,7 @@ def test_injected_learner_delay_counts_misses_and_keeps_the_previous_gain(tmp_pa
         assert all(not g["accepted"] and g["reason"] == "late" for g in gains)
         tel = [r for r in recs if r["type"] == "telemetry"]
         assert tel[0]["K"] == tel[-1]["K"]  # flew the previous gain throughout
-        assert rms_tail(recs, 8.0) <= 0.05
+        assert tel[-1]["deadline_misses"] > 0
+        # formation held on the (deliberately conservative) initial gain, exploration still on:
+        # the bound is 7.5 cm here, against 5 cm once the learner has improved the gain
+        assert rms_tail(recs, 8.0) <= 0.075

@@ -1,0 +1,266 @@
+"""``swarm demo`` and ``swarm launch``.
+
+``demo`` needs nothing but this package: it writes a swarm config with free loopback ports
+into a new run folder, starts ``sitl-mock`` and one ``swarm agent`` per drone under the
+:class:`~swarm_service.ops.supervisor.Supervisor`, shows a live view from the agents' run
+logs, lands everyone after ``--duration`` seconds and prints the summary.
+
+``launch`` runs the agents of an existing config (and optionally the mock) under the same
+supervisor until SIGINT/SIGTERM, then has every drone land.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from swarm_service.agent.runlog import _clean, read_records
+from swarm_service.errors import ConfigError
+from swarm_service.ops.report import merge_events, render, summarise, write_plots
+from swarm_service.ops.supervisor import Supervisor, agent_argv, mock_argv
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def pick_ports(n_mock: int, n_zenoh: int, rng: random.Random) -> tuple[int, list[int]]:
+    """Free loopback ports below the ephemeral range: a mock base (stride 10) and Zenoh ports."""
+    for _ in range(1000):
+        base = rng.randrange(20000, 30000 - 10 * n_mock, 10)
+        if all(_bindable(base + 10 * i) for i in range(n_mock)):
+            break
+    else:
+        raise ConfigError("no free block of loopback ports for the simulated autopilots")
+    taken = {base + 10 * i for i in range(n_mock)}
+    zen: list[int] = []
+    while len(zen) < n_zenoh:
+        p = rng.randrange(30000, 32700)
+        if p not in taken and p not in zen and _bindable(p):
+            zen.append(p)
+    return base, zen
+
+
+def demo_config(n_drones: int, mock_base: int, zports: list[int], state_dir: Path,
+                learner: str, period_s: float) -> str:
+    """A swarm TOML for ``n_drones`` on the mock (pure; unit-tested)."""
+    if n_drones < 2:
+        raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {n_drones}")
+    ids = ["leader"] + [f"f{i}" for i in range(1, n_drones)]
+    lines = ["# written by swarm demo", "version = 1", "", "[swarm]", 'name = "demo"',
+             f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}", "",
+             "[learner]", f'kind = "{learner}"', ""]
+    for i, aid in enumerate(ids):
+        off = 0.0 if i == 0 else (1.0 if i % 2 else -1.0) * math.ceil(i / 2)
+        lines += ["[[agents]]", f'id = "{aid}"', f'role = "{"leader" if i == 0 else "follower"}"',
+                  f'mavlink = "tcp:127.0.0.1:{mock_base + 10 * i}"', f"sysid = {i + 1}",
+                  f'zenoh_listen = ["tcp/127.0.0.1:{zports[i]}"]']
+        if i:
+            nbs = ["leader"] + ([ids[i - 1]] if i > 1 else [])
+            lines += [f"offset_m = {off}", "neighbours = [" + ", ".join(f'"{n}"' for n in nbs)
+                      + "]", "zenoh_connect = [" + ", ".join(
+                          f'"tcp/127.0.0.1:{zports[j]}"' for j in range(max(0, i - 2), i)) + "]"]
+            if i > 2:  # also reach the leader directly (explicit endpoints, no multicast)
+                lines[-1] = lines[-1][:-1] + f', "tcp/127.0.0.1:{zports[0]}"]'
+        lines.append("")
+    return "\n".join(lines)
+
+
+class LiveView:
+    """A one-line-per-agent status view from the agents' run logs."""
+
+    def __init__(self, run_dir: Path, ids: list[str], stream: Any = sys.stderr) -> None:
+        self.run_dir, self.ids, self.stream = run_dir, ids, stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._lines = 0
+
+    def rows(self) -> list[str]:
+        out = [f"{'agent':<8}{'t [s]':>7}{'alt [m]':>9}{'ref [m]':>9}{'err [cm]':>10}"
+               f"{'updates':>9}{'rejected':>9}{'misses':>8}"]
+        for aid in self.ids:
+            f = self.run_dir / "agents" / f"{aid}.jsonl"
+            recs = read_records(f) if f.exists() else []
+            tel = [r for r in recs if r.get("type") == "telemetry"]
+            if not tel:
+                out.append(f"{aid:<8}  (starting: connecting, arming, taking off)")
+                continue
+            r = tel[-1]
+            rej = sum((r.get("rejected_by_reason") or {}).values())
+            err = r.get("formation_error_m")
+            ref = r.get("reference_m")
+            out.append(f"{aid:<8}{r['t_s']:>7.1f}{r['altitude_m']:>9.2f}"
+                       f"{(ref if ref is not None else float('nan')):>9.2f}"
+                       f"{(100 * err if err is not None else float('nan')):>10.1f}"
+                       f"{r.get('gain_updates_accepted', 0):>9}{rej:>9}"
+                       f"{r.get('deadline_misses', 0):>8}")
+        return out
+
+    def show(self) -> None:
+        rows = self.rows()
+        if self.tty and self._lines:
+            self.stream.write(f"\x1b[{self._lines}F\x1b[J")
+        self.stream.write("\n".join(rows) + "\n")
+        self.stream.flush()
+        self._lines = len(rows)
+
+
+def _progress(msg: str) -> None:
+    print(f"swarm: {msg}", file=sys.stderr, flush=True)
+
+
+def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
+             inject_delay_ms: float | None, run_dir: Path | None, as_json: bool,
+             seed: int | None, live: bool = True) -> int:
+    if drones < 2:
+        raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {drones}")
+    if duration_s <= 0:
+        raise ConfigError(f"--duration: must be > 0, got {duration_s}")
+    if not 0.005 <= period_s <= 1.0:
+        raise ConfigError(f"--period-s: expected a number in [0.005, 1.0], found {period_s}")
+    rng = random.Random(seed)
+    if run_dir is None:
+        run_dir = Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    run_dir = run_dir.resolve()
+    if (run_dir / "agents").exists():
+        raise ConfigError(f"--run-dir: {run_dir} already holds a run")
+    (run_dir / "agents").mkdir(parents=True)
+    base, zports = pick_ports(drones, drones, rng)
+    cfg_path = run_dir / "swarm.toml"
+    cfg_path.write_text(demo_config(drones, base, zports, run_dir / "state", learner, period_s))
+    from swarm_service import config
+
+    cfg = config.load(cfg_path)  # the same parser as the agents: fail here, not in N children
+    ids = [a.id for a in cfg.agents]
+    extra: list[str] = ["--quiet"]
+    if inject_delay_ms is not None:
+        extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    report = _progress if not as_json else (lambda s: print(f"swarm: {s}", file=sys.stderr))
+    try:
+        with Supervisor(report=report) as sup:
+            sup.add("sitl-mock", mock_argv(drones, base, ready_delay_s=2.0,
+                                           seed=seed if seed is not None else 1),
+                    run_dir / "mock.log", kind="mock")
+            for aid in ids:
+                sup.add(aid, agent_argv(cfg_path, aid, run_dir / "agents" / f"{aid}.jsonl",
+                                        extra), run_dir / "agents" / f"{aid}.log")
+            report(f"run folder {run_dir}; flying {drones} drones for {duration_s:.0f} s "
+                   f"(learner {learner}, {1 / period_s:.0f} Hz)")
+            sup.start_all()
+            view = LiveView(run_dir, ids)
+            t_end: float | None = None
+            t0 = time.monotonic()
+            while not stop.is_set():
+                sup.poll()
+                tels = [_last_t(run_dir, aid) for aid in ids]
+                if t_end is None and all(t is not None for t in tels):
+                    t_end = time.monotonic() + duration_s  # the flight clock starts airborne
+                    report("all drones airborne; control loops running")
+                if t_end is not None and time.monotonic() >= t_end:
+                    break
+                if t_end is None and time.monotonic() - t0 > 180:
+                    report("not every drone got airborne within 180 s; stopping")
+                    break
+                if live and not as_json:
+                    view.show()
+                stop.wait(1.0)
+            report("landing every drone")
+        merge_events(run_dir)
+        summary = summarise(run_dir)
+        summary["plots"] = [str(p) for p in write_plots(run_dir)]
+        summary["config"] = str(cfg_path)
+        summary["events"] = str(run_dir / "events.jsonl")
+        (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=1))
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if as_json:
+        print(json.dumps(_clean(summary)))
+    else:
+        print(render(summary))
+        print(f"plots: {run_dir / 'plots'}")
+    if not summary["formation_reached"]:
+        print("swarm demo: error: formation was not reached by every follower "
+              "(see the summary above)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _last_t(run_dir: Path, aid: str) -> float | None:
+    f = run_dir / "agents" / f"{aid}.jsonl"
+    if not f.exists():
+        return None
+    tel = [r for r in read_records(f) if r.get("type") == "telemetry"]
+    return float(tel[-1]["t_s"]) if tel else None
+
+
+def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
+               extra_agent_args: list[str]) -> int:
+    """``swarm launch``: supervise the config's agents until SIGINT/SIGTERM."""
+    from swarm_service import config
+    from swarm_service.mavlink.endpoints import EndpointKind, parse_endpoint
+
+    cfg = config.load(config_path)
+    run_dir = (run_dir or Path("runs") / time.strftime(f"{cfg.name}-%Y%m%d-%H%M%S")).resolve()
+    (run_dir / "agents").mkdir(parents=True, exist_ok=True)
+    (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with Supervisor(report=_progress) as sup:
+            if with_mock:
+                eps = [parse_endpoint(a.mavlink) for a in cfg.agents]
+                if not all(e.kind is EndpointKind.TCP and e.host in ("127.0.0.1", "localhost")
+                           for e in eps):
+                    raise ConfigError("--with-mock: every agent's mavlink must be "
+                                      "tcp:127.0.0.1:PORT")
+                ports = sorted((e.port, a.sysid) for e, a in zip(eps, cfg.agents, strict=True))
+                base, sys0 = ports[0]
+                for i, (p, sid) in enumerate(ports):
+                    if p != base + 10 * i or sid != sys0 + i:
+                        raise ConfigError("--with-mock: agents' ports must be BASE+10*i and their "
+                                          "sysids consecutive, like sitl-mock serves them")
+                sup.add("sitl-mock", mock_argv(len(ports), base, sys0,
+                                               state_dir=run_dir / "mock-state"),
+                        run_dir / "mock.log", kind="mock")
+            for a in cfg.agents:
+                sup.add(a.id, agent_argv(config_path, a.id, run_dir / "agents" / f"{a.id}.jsonl",
+                                         extra_agent_args), run_dir / "agents" / f"{a.id}.log")
+            sup.start_all()
+            for c in sup.children:
+                runlog = c.log_path.with_suffix(".jsonl") if c.kind == "agent" else None
+                _progress(f"{c.name}: log {c.log_path}"
+                          + (f", run log {runlog}" if runlog is not None else ""))
+            while not stop.is_set():
+                sup.poll()
+                stop.wait(0.5)
+            _progress("stopping: every drone lands first")
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    merge_events(run_dir)
+    _progress(f"run records in {run_dir} (swarm report {run_dir})")
+    return 0

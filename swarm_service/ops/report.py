@@ -1,0 +1,289 @@
+"""Run records: the summary of a finished (or running) swarm run and its plots.
+
+A run folder holds ``swarm.toml`` (the config used), ``agents/<id>.jsonl`` (each agent's run
+log, see :mod:`swarm_service.agent.runlog`) and, once written, ``events.jsonl`` (all agents'
+telemetry and gain events merged in time order), ``summary.json`` and ``plots/*.png``.
+``swarm report RUN_DIR`` recomputes all of it from the logs alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_service.agent.runlog import read_records
+
+FORMATION_THRESHOLD_M = 0.05
+"""A follower is in formation while its 2 s moving RMS formation error is <= 5 cm."""
+WINDOW_S = 2.0
+
+
+def load_logs(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
+    logs: dict[str, list[dict[str, Any]]] = {}
+    for f in sorted((run_dir / "agents").glob("*.jsonl")):
+        logs[f.stem] = read_records(f)
+    return logs
+
+
+def _telemetry(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in recs if r.get("type") == "telemetry" and isinstance(r.get("t_s"), float)]
+
+
+def time_to_formation(t: np.ndarray, e: np.ndarray) -> float:
+    """First time after which the moving RMS of ``e`` over ``WINDOW_S`` stays within the
+    threshold until the end; NaN if never."""
+    if len(t) < 3:
+        return math.nan
+    rms = np.empty(len(t))
+    j = 0
+    acc = 0.0
+    for i in range(len(t)):
+        acc += e[i] ** 2
+        while t[i] - t[j] > WINDOW_S:
+            acc -= e[j] ** 2
+            j += 1
+        rms[i] = math.sqrt(max(acc, 0.0) / (i - j + 1))
+    bad = rms > FORMATION_THRESHOLD_M
+    bad[t < t[0] + WINDOW_S] = True  # the first window is not yet a full window
+    if bad[-1]:
+        return math.nan
+    idx = np.nonzero(bad)[0]
+    return float(t[idx[-1] + 1]) if idx.size else float(t[0])
+
+
+def mock_true_gain(cfg_path: Path) -> np.ndarray | None:
+    """Riccati gain of sitl_mock's true vertical model (default SIM_* parameters)."""
+    try:
+        from sitl_mock.params import PARAM_BY_NAME
+        from swarm_service import config
+        from swarm_service.agent.runner import build_problem
+        from swarm_service.control.riccati import dare
+    except ImportError:
+        return None
+    cfg = config.load(cfg_path)
+    pr = build_problem(cfg)
+    A = pr.A.copy()
+    B = pr.B.copy()
+    A[0, 0] = -PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default
+    if A.shape[0] == 3:
+        tau = PARAM_BY_NAME["SIM_ACT_TAU"].default
+        A[2, 2] = -1.0 / tau
+        B[2, 0] = pr.b / tau
+    true = pr.with_(A=A, B=B)
+    return np.asarray(dare(*true.discrete, true.Qd, true.Rd).K)
+
+
+def summarise(run_dir: Path) -> dict[str, Any]:
+    """The run summary (the ``--json`` document of ``swarm demo``)."""
+    logs = load_logs(run_dir)
+    cfg_path = run_dir / "swarm.toml"
+    K_true = mock_true_gain(cfg_path) if (run_dir / "mock.log").exists() else None
+    followers = []
+    leader: dict[str, Any] = {}
+    for aid, recs in logs.items():
+        start = next((r for r in recs if r.get("type") == "start"), {})
+        tel = _telemetry(recs)
+        gains = [r for r in recs if r.get("type") == "gain"]
+        if start.get("role") == "leader":
+            if tel:
+                err = np.array([r["formation_error_m"] for r in tel
+                                if r.get("formation_error_m") is not None])
+                leader = {"id": aid, "tracking_rms_error_m": float(np.sqrt(np.mean(err**2)))
+                          if err.size else math.nan, "flight_s": tel[-1]["t_s"]}
+            continue
+        valid = [r for r in tel if r.get("formation_error_m") is not None]
+        t = np.array([r["t_s"] for r in valid])
+        e = np.array([r["formation_error_m"] for r in valid])
+        tf = time_to_formation(t, e) if t.size else math.nan
+        after = e[t >= tf] if math.isfinite(tf) else e[t >= (t[-1] / 2 if t.size else 0)]
+        last = tel[-1] if tel else {}
+        rejected: dict[str, int] = {}
+        for g in gains:
+            if not g.get("accepted"):
+                rejected[g["reason"]] = rejected.get(g["reason"], 0) + 1
+        K = np.array(last.get("K", []), dtype=float)
+        K_star = np.array(start.get("K_star", []), dtype=float).reshape(-1)
+        rel = (float(np.linalg.norm(K - K_star) / np.linalg.norm(K_star))
+               if K.size and K.size == K_star.size else math.nan)
+        row: dict[str, Any] = {
+            "id": aid,
+            "formation_rms_error_m": float(np.sqrt(np.mean(after**2))) if after.size else math.nan,
+            "time_to_formation_s": tf,
+            "gain_updates_accepted": sum(1 for g in gains if g.get("accepted")),
+            "gain_updates_rejected": sum(rejected.values()),
+            "rejected_by_reason": rejected,
+            "deadline_misses": int(last.get("deadline_misses", 0)),
+            "learner_frozen": bool(last.get("learner_frozen", False)),
+            "gain_rel_err": rel,
+            "final_K": K.tolist(),
+            "K_star": K_star.tolist(),
+            "flight_s": float(t[-1]) if t.size else 0.0,
+            "tick_p99_ms": float(np.percentile([r["exec_ms"] for r in tel], 99)) if tel else 0.0,
+        }
+        if K_true is not None and K.size == K_true.size:
+            row["gain_rel_err_true_model"] = float(np.linalg.norm(K - K_true.ravel())
+                                                   / np.linalg.norm(K_true))
+            row["K_true_model"] = K_true.ravel().tolist()
+        followers.append(row)
+    reached = bool(followers) and all(math.isfinite(f["time_to_formation_s"]) for f in followers)
+    return {"run_dir": str(run_dir), "followers": followers, "leader": leader,
+            "formation_reached": reached,
+            "threshold_m": FORMATION_THRESHOLD_M}
+
+
+def merge_events(run_dir: Path) -> Path:
+    """Write ``events.jsonl``: every agent's records, merged by wall time."""
+    logs = load_logs(run_dir)
+    recs = sorted((r for rs in logs.values() for r in rs), key=lambda r: r.get("t", 0.0))
+    out = run_dir / "events.jsonl"
+    tmp = out.with_suffix(".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for r in recs:
+            f.write(json.dumps(r, separators=(",", ":")) + "\n")
+    tmp.replace(out)
+    return out
+
+
+def write_plots(run_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    logs = load_logs(run_dir)
+    out = run_dir / "plots"
+    out.mkdir(exist_ok=True)
+    files: list[Path] = []
+    starts = {aid: next((r for r in rs if r.get("type") == "start"), {})
+              for aid, rs in logs.items()}
+    # 1. altitudes against their references
+    fig, ax = plt.subplots(figsize=(10, 5))
+    for aid, recs in logs.items():
+        tel = _telemetry(recs)
+        if not tel:
+            continue
+        t = [r["t_s"] for r in tel]
+        (line,) = ax.plot(t, [r["altitude_m"] for r in tel], label=f"{aid}")
+        ref = [r["reference_m"] if r.get("reference_m") is not None else np.nan for r in tel]
+        ax.plot(t, ref, "--", color=line.get_color(), lw=0.8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("altitude [m]")
+    ax.set_title("altitudes (solid) against their references (dashed)")
+    ax.legend()
+    files.append(_save(fig, out / "altitudes.png"))
+    # 2. formation error
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for aid, recs in logs.items():
+        if starts[aid].get("role") == "leader":
+            continue
+        tel = [r for r in _telemetry(recs) if r.get("formation_error_m") is not None]
+        ax.plot([r["t_s"] for r in tel], [100 * r["formation_error_m"] for r in tel], label=aid)
+    ax.axhspan(-100 * FORMATION_THRESHOLD_M, 100 * FORMATION_THRESHOLD_M, alpha=0.15,
+               color="g", label="±5 cm")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("formation error [cm]")
+    ax.legend()
+    files.append(_save(fig, out / "formation_error.png"))
+    # 3. learned P entries over time against P*
+    fig, ax = plt.subplots(figsize=(10, 5))
+    p_star = _p_star(run_dir)
+    for aid, recs in logs.items():
+        gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")]
+        if not gains:
+            continue
+        t = [g["t_s"] for g in gains]
+        D = np.array([g["diag_P"] for g in gains])
+        ok = np.array([bool(g["accepted"]) for g in gains])
+        for j in range(D.shape[1]):
+            ax.plot(np.array(t)[ok], D[ok, j], "o-", ms=3, label=f"{aid} p{j + 1}{j + 1}")
+    if p_star is not None:
+        for j, v in enumerate(p_star):
+            ax.axhline(v, ls="--", lw=0.8, color="k")
+            ax.text(1.0, v, f" p*{j + 1}{j + 1}", va="center", fontsize=7,
+                    transform=ax.get_yaxis_transform())
+    ax.set_yscale("symlog")
+    ax.set_xlabel("t [s]")
+    ax.set_title("learned P diagonal (accepted updates) against the nominal P* (dashed)")
+    ax.legend(fontsize=6, ncol=3)
+    files.append(_save(fig, out / "learned_P.png"))
+    # 4. tick-time histogram with the deadline
+    fig, ax = plt.subplots(figsize=(8, 4))
+    period_ms = None
+    for aid, recs in logs.items():
+        tel = _telemetry(recs)
+        if tel:
+            ax.hist([r["exec_ms"] for r in tel], bins=50, alpha=0.5, label=aid, log=True)
+        period_ms = (starts[aid].get("period_s") or 0.05) * 1e3
+    if period_ms:
+        ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
+    ax.set_xlabel("tick execution time [ms]")
+    ax.legend()
+    files.append(_save(fig, out / "tick_times.png"))
+    return files
+
+
+def _p_star(run_dir: Path) -> list[float] | None:
+    try:
+        from swarm_service import config
+        from swarm_service.agent.runner import build_problem
+        from swarm_service.control.riccati import dare
+
+        pr = build_problem(config.load(run_dir / "swarm.toml"))
+        return [float(v) for v in np.diag(dare(*pr.discrete, pr.Qd, pr.Rd).P)]
+    except Exception:
+        return None
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def render(summary: dict[str, Any]) -> str:
+    """The human-readable summary."""
+    lines = [f"run: {summary['run_dir']}"]
+    ld = summary.get("leader") or {}
+    if ld:
+        rms_cm = 100 * ld["tracking_rms_error_m"]
+        lines.append(f"leader {ld['id']}: profile tracking RMS {rms_cm:.1f} cm over "
+                     f"{ld['flight_s']:.0f} s")
+    hdr = (f"{'follower':<10}{'in formation':>13}{'RMS err':>9}{'updates':>9}{'rejected':>10}"
+           f"{'misses':>8}{'|K-K*|/|K*|':>13}{'vs true':>9}  rejected by reason")
+    lines.append(hdr)
+    for f in summary["followers"]:
+        tf = f["time_to_formation_s"]
+        true = f.get("gain_rel_err_true_model")
+        lines.append(
+            f"{f['id']:<10}{(f'{tf:.1f} s' if math.isfinite(tf) else 'never'):>13}"
+            f"{100 * f['formation_rms_error_m']:>7.2f}cm{f['gain_updates_accepted']:>9}"
+            f"{f['gain_updates_rejected']:>10}{f['deadline_misses']:>8}"
+            f"{f['gain_rel_err']:>13.3f}{(f'{true:.3f}' if true is not None else '-'):>9}  "
+            + (", ".join(f"{k} {v}" for k, v in sorted(f["rejected_by_reason"].items())) or "-"))
+    lines.append("formation reached by every follower" if summary["formation_reached"]
+                 else "formation NOT reached by every follower")
+    return "\n".join(lines)
+
+
+def report_main(run_dir: str, as_json: bool) -> int:
+    """``swarm report RUN_DIR``."""
+    from swarm_service.errors import ConfigError
+
+    d = Path(run_dir)
+    if not (d / "agents").is_dir():
+        raise ConfigError(f"{d}: not a run folder (no agents/ logs)")
+    summary = summarise(d)
+    merge_events(d)
+    summary["plots"] = [str(p) for p in write_plots(d)]
+    from swarm_service.agent.runlog import _clean
+
+    (d / "summary.json").write_text(json.dumps(_clean(summary), indent=1))
+    print(json.dumps(_clean(summary)) if as_json else render(summary))
+    return 0 if summary["formation_reached"] else 1

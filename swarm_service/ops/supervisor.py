@@ -1,0 +1,185 @@
+"""Process supervision for ``swarm launch`` and ``swarm demo``.
+
+* argv builders are pure functions (:func:`agent_argv`, :func:`mock_argv`);
+* :class:`Supervisor` starts a set of processes all-or-none, restarts a child that exits
+  unexpectedly with exponential backoff, gives up on a crash loop (too many restarts in a
+  window) and reports it, and on shutdown stops them in order: agents first (SIGTERM → they
+  land and exit), then the mock; anything still alive after its grace period gets SIGKILL.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swarm_service.errors import SwarmError
+
+
+class LaunchError(SwarmError, RuntimeError):
+    """A process could not be started (or died at once); nothing was left running."""
+
+
+def agent_argv(config_path: str | Path, agent_id: str, log_path: str | Path,
+               extra: Sequence[str] = ()) -> list[str]:
+    """``swarm agent`` command line for one drone (uses this interpreter)."""
+    return [sys.executable, "-m", "swarm_service.cli", "agent", "--config", str(config_path),
+            "--id", agent_id, "--log", str(log_path), *extra]
+
+
+def mock_argv(instances: int, base_port: int, sysid_base: int = 1, ready_delay_s: float = 2.0,
+              seed: int | None = None, state_dir: str | Path | None = None,
+              extra: Sequence[str] = ()) -> list[str]:
+    argv = [sys.executable, "-m", "sitl_mock", "--instances", str(instances), "--base-port",
+            str(base_port), "--sysid-base", str(sysid_base), "--ready-delay", str(ready_delay_s)]
+    if seed is not None:
+        argv += ["--seed", str(seed)]
+    if state_dir is not None:
+        argv += ["--state-dir", str(state_dir)]
+    return [*argv, *extra]
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    kind: str = "agent"
+    """"agent" children are stopped first (they land); "mock" last."""
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    restart_times: deque[float] = field(default_factory=lambda: deque(maxlen=32))
+    next_start_s: float | None = None
+    gave_up: bool = False
+    exit_codes: list[int] = field(default_factory=list)
+
+
+class Supervisor:
+    """Owns child processes; use as a context manager (always stops everything)."""
+
+    def __init__(self, report: Callable[[str], None] | None = None,
+                 backoff_s: tuple[float, float] = (1.0, 30.0),
+                 crash_loop: tuple[int, float] = (5, 60.0),
+                 agent_grace_s: float = 60.0, mock_grace_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.children: list[Child] = []
+        self.report = report or (lambda s: None)
+        self.backoff_s = backoff_s
+        self.crash_loop = crash_loop
+        self.agent_grace_s = agent_grace_s
+        self.mock_grace_s = mock_grace_s
+        self.clock = clock
+        self.stopping = False
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def add(self, name: str, argv: list[str], log_path: Path, kind: str = "agent") -> Child:
+        c = Child(name, argv, Path(log_path), kind)
+        self.children.append(c)
+        return c
+
+    def _spawn(self, c: Child) -> None:
+        c.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(c.log_path, "ab") as f:
+            c.proc = subprocess.Popen(c.argv, stdout=f, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, start_new_session=True,
+                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def start_all(self, settle_s: float = 1.0) -> None:
+        """Start every child; if any fails to start or dies within ``settle_s``, stop all."""
+        try:
+            for c in self.children:
+                self._spawn(c)
+                self.report(f"started {c.name} (pid {c.proc.pid if c.proc else '?'}), "
+                            f"log {c.log_path}")
+            deadline = self.clock() + settle_s
+            while self.clock() < deadline:
+                for c in self.children:
+                    assert c.proc is not None
+                    rc = c.proc.poll()
+                    if rc is not None:
+                        tail = _tail(c.log_path)
+                        raise LaunchError(f"{c.name} exited with status {rc} at start-up: "
+                                          f"{tail}")
+                time.sleep(0.05)
+        except BaseException:
+            self.stop()
+            raise
+
+    def poll(self) -> None:
+        """Restart children that died (with backoff); give up on crash loops."""
+        if self.stopping:
+            return
+        now = self.clock()
+        for c in self.children:
+            if c.gave_up or c.proc is None:
+                if c.proc is None and c.next_start_s is not None and now >= c.next_start_s:
+                    c.next_start_s = None
+                    self._spawn(c)
+                    self.report(f"restarted {c.name} (restart #{c.restarts}), log {c.log_path}")
+                continue
+            rc = c.proc.poll()
+            if rc is None:
+                continue
+            c.exit_codes.append(rc)
+            c.proc = None
+            n, window = self.crash_loop
+            c.restart_times.append(now)
+            recent = [t for t in c.restart_times if now - t <= window]
+            if len(recent) > n:
+                c.gave_up = True
+                self.report(f"{c.name}: crash loop ({len(recent)} exits in {window:.0f} s, last "
+                            f"status {rc}); not restarting. Last output: {_tail(c.log_path)}")
+                continue
+            delay = min(self.backoff_s[0] * 2 ** c.restarts, self.backoff_s[1])
+            c.restarts += 1
+            c.next_start_s = now + delay
+            self.report(f"{c.name} exited with status {rc}; restarting in {delay:.1f} s")
+
+    def alive(self, name: str) -> bool:
+        c = self.child(name)
+        return c.proc is not None and c.proc.poll() is None
+
+    def child(self, name: str) -> Child:
+        return next(c for c in self.children if c.name == name)
+
+    def stop(self) -> None:
+        """Agents first (SIGTERM: they land), then the rest; SIGKILL after the grace period."""
+        self.stopping = True
+        for kind, grace in (("agent", self.agent_grace_s), ("mock", self.mock_grace_s)):
+            group = [c for c in self.children if c.kind == kind and c.proc is not None]
+            for c in group:
+                assert c.proc is not None
+                if c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = self.clock() + grace
+            for c in group:
+                assert c.proc is not None
+                try:
+                    c.proc.wait(max(0.05, deadline - self.clock()))
+                except subprocess.TimeoutExpired:
+                    self.report(f"{c.name} did not stop within {grace:.0f} s; killing it")
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(c.proc.pid, signal.SIGKILL)
+                    c.proc.wait(10)
+                if c.proc.returncode is not None:
+                    c.exit_codes.append(c.proc.returncode)
+
+
+def _tail(path: Path, n: int = 400) -> str:
+    try:
+        data = path.read_bytes()[-n:]
+    except OSError:
+        return ""
+    return data.decode("utf-8", "replace").strip().replace("\n", " | ")

@@ -1,0 +1,72 @@
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from swarm_service import config
+from swarm_service.ops.demo import demo_config
+from swarm_service.ops.supervisor import LaunchError, Supervisor, agent_argv, mock_argv
+
+
+def test_argv_builders_are_pure_and_complete():
+    a = agent_argv("s.toml", "f1", "f1.jsonl", ["--quiet"])
+    assert a[:3] == [sys.executable, "-m", "swarm_service.cli"]
+    assert a[3:] == ["agent", "--config", "s.toml", "--id", "f1", "--log", "f1.jsonl", "--quiet"]
+    m = mock_argv(3, 25000, seed=4)
+    assert m[1:3] == ["-m", "sitl_mock"] and "--instances" in m and "25000" in m and "4" in m
+
+
+def test_demo_config_parses_with_the_one_parser(tmp_path):
+    text = demo_config(5, 25000, [31001, 31002, 31003, 31004, 31005], tmp_path, "rls", 0.05)
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    c = config.load(p)
+    assert [a.sysid for a in c.agents] == [1, 2, 3, 4, 5]
+    assert [a.offset_m for a in c.agents] == [0.0, 1.0, -1.0, 2.0, -2.0]
+    assert c.agent("f3").neighbours == ("leader", "f2")
+    assert c.agents[3].mavlink == "tcp:127.0.0.1:25030"
+
+
+def sleeper(seconds: float, rc: int = 0) -> list[str]:
+    return [sys.executable, "-c", f"import time, sys; time.sleep({seconds}); sys.exit({rc})"]
+
+
+def test_start_is_all_or_none(tmp_path):
+    sup = Supervisor()
+    sup.add("ok", sleeper(30), tmp_path / "ok.log")
+    sup.add("bad", sleeper(0, 3), tmp_path / "bad.log")
+    with pytest.raises(LaunchError, match="bad exited with status 3"):
+        sup.start_all(settle_s=1.0)
+    assert sup.child("ok").proc is not None and sup.child("ok").proc.poll() is not None
+
+
+def test_a_crashed_child_is_restarted_with_backoff_and_a_crash_loop_stops(tmp_path):
+    messages: list[str] = []
+    with Supervisor(report=messages.append, backoff_s=(0.1, 0.2), crash_loop=(3, 30.0)) as sup:
+        sup.add("flaky", sleeper(0.3, 1), tmp_path / "flaky.log")
+        sup.start_all(settle_s=0.1)
+        deadline = time.monotonic() + 15
+        while not sup.child("flaky").gave_up and time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.05)
+    c = sup.child("flaky")
+    assert c.gave_up and c.restarts == 3
+    assert any("crash loop" in m for m in messages)
+    assert any("restarting in" in m for m in messages)
+
+
+def test_stop_escalates_terminate_to_kill(tmp_path):
+    stubborn = [sys.executable, "-c",
+                "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                "print('up', flush=True); time.sleep(60)"]
+    messages: list[str] = []
+    sup = Supervisor(report=messages.append, agent_grace_s=1.0)
+    sup.add("stubborn", stubborn, tmp_path / "s.log")
+    sup.start_all(settle_s=0.3)
+    t0 = time.monotonic()
+    sup.stop()
+    assert time.monotonic() - t0 < 10
+    assert sup.child("stubborn").proc.returncode == -9
+    assert any("killing it" in m for m in messages)
+    assert Path(tmp_path / "s.log").read_text().startswith("up")
