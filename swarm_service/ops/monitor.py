@@ -599,13 +599,17 @@ def _configure(p: argparse.ArgumentParser) -> None:
                         f"{ONCE_WAIT_S:g} s), print, exit; status 1 if an agent was not seen")
 
 
+DESCRIPTION = ("Join the swarm over Zenoh and show one row per agent: role, mode, altitude, "
+               "formation error, tick rate and p99, deadline misses, gain updates, ages of the "
+               "last update and of neighbour states, link health (MAVLink heartbeat age, "
+               "Zenoh liveliness).")
+
+
 def add_parser(subparsers: Any) -> None:
     """Add ``monitor`` to the ``swarm`` subcommands."""
     p = subparsers.add_parser(
         "monitor", help="watch the swarm live (terminal table, JSON lines, Prometheus)",
-        description="Join the swarm over Zenoh and show one row per agent: role, mode, "
-                    "altitude, formation error, tick rate and p99, deadline misses, gain "
-                    "updates, ages of the last update and of neighbour states, link health.")
+        description=DESCRIPTION)
     _configure(p)
 
 
@@ -807,7 +811,7 @@ def _maybe(metrics: SwarmMetrics | None, where: tuple[str, int] | None) -> Itera
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m swarm_service.ops.monitor``: the same options as ``swarm monitor``."""
-    p = argparse.ArgumentParser(prog="swarm monitor", description=add_parser.__doc__)
+    p = argparse.ArgumentParser(prog="swarm monitor", description=DESCRIPTION)
     _configure(p)
     args = p.parse_args(argv)
     try:
