@@ -149,6 +149,7 @@ class Agent:
         self.last_formation_error: float | None = None
         self.setpoints_sent = 0
         self.resumed_from: str | None = None
+        self._rate_hist: deque[tuple[float, int]] = deque(maxlen=11)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -463,6 +464,13 @@ class Agent:
             except SwarmError as e:
                 self.health.events.append(f"telemetry not published: {e}")
 
+    def _measured_rate(self, now: float) -> float:
+        """Ticks per second over the last ~2 s (measured, not the configured rate)."""
+        hist = self._rate_hist
+        hist.append((now, self.loop.stats.ticks))
+        t0, n0 = hist[0]
+        return (hist[-1][1] - n0) / (now - t0) if now > t0 else 1.0 / self.cfg.timing.period_s
+
     def _counters(self) -> dict[str, Any]:
         w = self.worker.snapshot() if self.worker is not None else {}
         return {"deadline_misses": int(w.get("deadline_misses", 0)),
@@ -487,7 +495,7 @@ class Agent:
             "ticks": st.ticks, "overruns": st.overruns, "skipped": st.skipped,
             "tick_p50_ms": st.percentile("exec", 0.5) * 1e3,
             "tick_p99_ms": st.percentile("exec", 0.99) * 1e3,
-            "tick_rate_hz": 1.0 / self.cfg.timing.period_s,
+            "tick_rate_hz": self._measured_rate(now),
             "deadline_misses": int(w.get("deadline_misses", 0)),
             "gain_updates_accepted": int(w.get("accepted", 0)),
             "gain_updates_rejected": int(sum(w.get("rejected", {}).values())),

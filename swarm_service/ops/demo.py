@@ -96,7 +96,8 @@ class LiveView:
             recs = read_records(f) if f.exists() else []
             tel = [r for r in recs if r.get("type") == "telemetry"]
             if not tel:
-                out.append(f"{aid:<8}  (starting: connecting, arming, taking off)")
+                last = _last_line(self.run_dir / "agents" / f"{aid}.log")
+                out.append(f"{aid:<8}  {last or '(starting)'}"[:100])
                 continue
             r = tel[-1]
             rej = sum((r.get("rejected_by_reason") or {}).values())
@@ -145,7 +146,7 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
 
     cfg = config.load(cfg_path)  # the same parser as the agents: fail here, not in N children
     ids = [a.id for a in cfg.agents]
-    extra: list[str] = ["--quiet"]
+    extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
     if inject_delay_ms is not None:
         extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
     stop = threading.Event()
@@ -203,6 +204,15 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
               "(see the summary above)", file=sys.stderr)
         return 1
     return 0
+
+
+def _last_line(path: Path) -> str:
+    """Last progress line an agent printed (connecting, EKF/arming waits, take-off)."""
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1].split(": ", 1)[-1] if lines else ""
 
 
 def _last_t(run_dir: Path, aid: str) -> float | None:

@@ -14,7 +14,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 def test_demo_json_summary_and_run_folder(tmp_path):
     run = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "demo", "--duration", "35",
+    r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "demo", "--duration", "50",
                         "--run-dir", str(run), "--json", "--seed", "11"],
                        capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stderr[-3000:]
