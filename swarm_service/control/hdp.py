@@ -54,6 +54,30 @@ class Candidate:
     info: dict[str, float] = field(default_factory=dict)
 
 
+def improve_policy(theta: Array, K: Array, n: int, samples: int,
+                   min_change: float) -> Candidate | None:
+    """Policy improvement from a Q-function critic ``θ = vech(H)``: ``K+ = H_uu⁻¹ H_uξ``
+    (a small solve), with ``P_K = [I; -K]ᵀ H [I; -K]``, the value of the evaluated policy.
+
+    None when ``H_uu`` is singular or the gain would change by less than ``min_change``.
+    """
+    m = K.shape[0]
+    H = P_of_theta(theta, n + m)
+    Hxx, Hux, Huu = H[:n, :n], H[n:, :n], H[n:, n:]
+    try:
+        K_new = np.linalg.solve(Huu, Hux)
+    except np.linalg.LinAlgError:
+        return None
+    T = np.vstack([np.eye(n), -K])
+    P = sym(T.T @ H @ T)
+    change = float(np.linalg.norm(K_new - K) / max(float(np.linalg.norm(K)), 1e-12))
+    if change < min_change:
+        return None
+    return Candidate(K_new, P, theta, samples,
+                     {"change": change, "huu_min_eig": float(np.min(np.linalg.eigvalsh(sym(Huu)))),
+                      "hxx_min_eig": float(np.min(np.linalg.eigvalsh(sym(Hxx))))})
+
+
 class HdpPaperLearner:
     """Algorithm 2 (RLSμ-QR-HDP-DLQR) as printed: a candidate after every sample."""
 
@@ -158,21 +182,7 @@ class QPILearner:
         theta = np.array(self.rls.theta())
         if not np.all(np.isfinite(theta)):
             return None
-        H = P_of_theta(theta, self.nz)
-        Hxx, Hux, Huu = H[: self.n, : self.n], H[self.n :, : self.n], H[self.n :, self.n :]
-        try:
-            K_new = np.linalg.solve(Huu, Hux)
-        except np.linalg.LinAlgError:
-            return None
-        # Value of the evaluated policy: P_K = [I; -K]ᵀ H [I; -K].
-        T = np.vstack([np.eye(self.n), -self.K])
-        P = sym(T.T @ H @ T)
-        change = float(np.linalg.norm(K_new - self.K) / max(float(np.linalg.norm(self.K)), 1e-12))
-        if change < self.cfg.min_change:
-            return None
-        c = Candidate(K_new, P, theta, self.samples,
-                      {"change": change, "huu": float(np.min(np.linalg.eigvalsh(sym(Huu)))),
-                       "hxx_min_eig": float(np.min(np.linalg.eigvalsh(sym(Hxx))))})
+        c = improve_policy(theta, self.K, self.n, self.samples, self.cfg.min_change)
         self._pending = c
         return c
 
@@ -307,21 +317,11 @@ class LstdQLearner:
         if sol is None:
             return None
         theta, self.rho = sol[:-1], float(sol[-1])
-        H = P_of_theta(theta, self.nz)
-        Hxx, Hux, Huu = H[: self.n, : self.n], H[self.n :, : self.n], H[self.n :, self.n :]
-        try:
-            K_new = np.linalg.solve(Huu, Hux)
-        except np.linalg.LinAlgError:
-            return None
-        T = np.vstack([np.eye(self.n), -self.K])
-        P = sym(T.T @ H @ T)
-        change = float(np.linalg.norm(K_new - self.K) / max(float(np.linalg.norm(self.K)), 1e-12))
         self.since_policy = 0
-        if change < self.cfg.min_change:
-            return None
-        return Candidate(K_new, P, theta, self.samples,
-                         {"change": change, "rho": self.rho,
-                          "hxx_min_eig": float(np.min(np.linalg.eigvalsh(sym(Hxx))))})
+        c = improve_policy(theta, self.K, self.n, self.samples, self.cfg.min_change)
+        if c is not None:
+            c.info["rho"] = self.rho
+        return c
 
     def _rebuild_C(self) -> None:
         if not self.buf:
