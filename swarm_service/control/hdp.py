@@ -328,7 +328,10 @@ class LstdQLearner:
             self.C[:] = 0.0
             return
         F = np.array([b[0] for b in self.buf])
-        FP = np.array([self._succ_features(b[1]) for b in self.buf])
+        Xn = np.array([b[1] for b in self.buf])
+        Zn = np.hstack([Xn, -(Xn @ self.K.T)])
+        iu, ju = np.triu_indices(self.nz)
+        FP = np.hstack([Zn[:, iu] * Zn[:, ju], np.zeros((len(Zn), 1))])  # vectorised kron
         wts = self.cfg.mu ** np.arange(len(self.buf) - 1, -1, -1)
         self.C = (F * wts[:, None]).T @ FP
 
