@@ -103,6 +103,11 @@ class FollowerController:
         self._Apd = zoh(problem.A, problem.B, problem.Ts)[0]
         self._prev: tuple[Array, Array, Array, bool] | None = None  # xi, u, drive, usable
 
+    def hold(self) -> None:
+        """Leader lost: keep the last formation altitude (the leader estimate stops moving)."""
+        if self.zeta is not None:
+            self.zeta = np.array([self.zeta[0], 0.0])
+
     def reset_observer(self, zeta: Array) -> None:
         """Start the observer at a known leader state (e.g. the first one received)."""
         self.zeta = np.array(zeta, dtype=np.float64)

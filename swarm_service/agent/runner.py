@@ -34,6 +34,7 @@ from swarm_service.agent.controller import (
     LeaderController,
     VerticalState,
 )
+from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, plausible
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
@@ -150,6 +151,10 @@ class Agent:
         self.setpoints_sent = 0
         self.resumed_from: str | None = None
         self._rate_hist: deque[tuple[float, int]] = deque(maxlen=11)
+        self.failsafe = Failsafe(FailsafeConfig(link_lost_s=cfg.timing.link_lost_s))
+        self.implausible_leader_states = 0
+        self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
+        self._leader_rejected_seq: int | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -354,6 +359,16 @@ class Agent:
             st = msg.body
             if len(st.zeta) != self.pr.q:
                 continue
+            if nb == cfg.leader.id:
+                prev = self._leader_prev
+                now_rx = self.clock() - age
+                if not plausible(prev[0] if prev else None, prev[1] if prev else None,
+                                 st.altitude_m, st.vz_mps, now_rx, self.failsafe.cfg):
+                    if msg.seq != self._leader_rejected_seq:  # count each sample once
+                        self._leader_rejected_seq = msg.seq
+                        self.implausible_leader_states += 1
+                    continue
+                self._leader_prev = (st.altitude_m, now_rx)
             out.append((cfg.topology.observer_gain, np.array(st.zeta)))
             if st.hops_to_leader is not None:
                 h = st.hops_to_leader + 1
@@ -409,6 +424,17 @@ class Agent:
             assert self.follower is not None
             nb, hops, ages = self._neighbour_states(time.time())
             regular = info.skipped_before == 0 and abs(info.dt_s - self.pr.Ts) < 0.5 * self.pr.Ts
+            before = self.failsafe.mode
+            mode = self.failsafe.update(now, pos_age, hops is not None)
+            if mode != before:
+                self.log.write("failsafe", mode=mode.name, previous=before.name)
+                self.progress(f"{me.id}: failsafe {before.name} -> {mode.name}")
+            if mode == Mode.LEADER_LAND:
+                self.request_stop("leader lost")
+                return
+            if mode == Mode.LEADER_HOLD:
+                self.follower.hold()
+                nb, regular = [], False
             out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
             a_up = out.a_up_mps2
             zeta = out.zeta
@@ -507,6 +533,8 @@ class Agent:
             "heartbeat_age_s": min(hb_age, 1e6), "position_age_s": min(pos_age, 1e6),
             "healthy": self.health.healthy, "learner": self.cfg.learner.kind,
             "bus_dropped": self._bus.counters().dropped_total,
+            "failsafe": self.failsafe.mode.name,
+            "implausible_leader_states": self.implausible_leader_states,
             "zenoh_alive": sorted(self._bus.alive()),
         }
         if K is not None:
