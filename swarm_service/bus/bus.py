@@ -31,6 +31,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from contextlib import ExitStack
@@ -342,7 +343,7 @@ def _names(what: str, names: Iterable[str]) -> frozenset[str]:
     return frozenset(validate_name(what, n) for n in names)
 
 
-class _BusBase:
+class _BusBase(ABC):
     def __init__(
         self,
         config: BusConfig,
@@ -417,8 +418,9 @@ class _BusBase:
     def is_open(self) -> bool:
         return self._stack is not None
 
+    @abstractmethod
     def _declare(self, session: zenoh.Session) -> None:
-        raise NotImplementedError
+        """Declare this bus's publishers and subscribers on an open session."""
 
     def _declare_common(self, session: zenoh.Session) -> None:
         import zenoh
