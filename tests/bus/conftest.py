@@ -96,7 +96,11 @@ def raw_session(hub_port: int) -> Iterator[Callable[[str, bytes], None]]:
     def put(key: str, payload: bytes) -> None:
         pub = pubs.get(key)
         if pub is None:
-            pub = session().declare_publisher(key)
+            # BLOCK, not zenoh's default DROP: a burst of hostile payloads (one of 70 kB) must
+            # all reach the bus under test even on a loaded 2-core machine, or the per-reason
+            # counts it is asked for cannot be exact.
+            pub = session().declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
             deadline = time.monotonic() + 5.0
             while not pub.matching_status.matching:
                 assert time.monotonic() < deadline, f"no subscriber matched {key}"
