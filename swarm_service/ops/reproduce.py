@@ -78,37 +78,31 @@ def write_plots(exp: Experiment, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     idx = [0, 1, 2, 3]
+    def p_panels(xs: list[int], Ps: list[Any], ref: Any, label: str, ref_label: str,
+                 xlabel: str, title: str, path: Path, style: str) -> None:
+        """Four panels: p11..p44 of ``Ps`` over ``xs`` against the reference diagonal."""
+        fig, axs = plt.subplots(2, 2, figsize=(9, 6))
+        for a, i in zip(axs.flat, idx, strict=True):
+            a.plot(xs, [P[i, i] for P in Ps], style, label=label)
+            a.axhline(ref[i, i], color="k", ls="--", label=ref_label)
+            a.set_title(f"p{i + 1}{i + 1}")
+            a.set_xlabel(xlabel)
+        axs.flat[0].legend()
+        fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+
     for key in ("drone", "robot"):
-        Pstar = exp.p_star[key]
         hist = exp.qr_history[key]
-        fig, axs = plt.subplots(2, 2, figsize=(9, 6))
-        for a, i in zip(axs.flat, idx, strict=True):
-            a.plot(range(1, len(hist) + 1), [P[i, i] for P in hist], "o-", label="QR-solver")
-            a.axhline(Pstar[i, i], color="k", ls="--", label="Schur")
-            a.set_title(f"p{i + 1}{i + 1}")
-            a.set_xlabel("iteration")
-        axs.flat[0].legend()
-        fig.suptitle(f"{key}: QR-solver P entries (Figs. 3/8)")
-        fig.tight_layout()
-        p = out / f"{key}_qr_solver_P.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        written.append(p)
-        Pd = exp.p_star[key + "_d"]
-        fig, axs = plt.subplots(2, 2, figsize=(9, 6))
+        p_panels(list(range(1, len(hist) + 1)), hist, exp.p_star[key], "QR-solver", "Schur",
+                 "iteration", f"{key}: QR-solver P entries (Figs. 3/8)",
+                 out / f"{key}_qr_solver_P.png", "o-")
         rh = exp.rls_history[key]
-        for a, i in zip(axs.flat, idx, strict=True):
-            a.plot([k for k, _ in rh], [P[i, i] for _, P in rh], ".-", label="RLS (ours)")
-            a.axhline(Pd[i, i], color="k", ls="--", label="discrete P*")
-            a.set_title(f"p{i + 1}{i + 1}")
-            a.set_xlabel("sample")
-        axs.flat[0].legend()
-        fig.suptitle(f"{key}: converging RLS learner P entries (Figs. 5/10)")
-        fig.tight_layout()
-        p = out / f"{key}_rls_P.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        written.append(p)
+        p_panels([k for k, _ in rh], [P for _, P in rh], exp.p_star[key + "_d"], "RLS (ours)",
+                 "discrete P*", "sample", f"{key}: converging RLS learner P entries (Figs. 5/10)",
+                 out / f"{key}_rls_P.png", ".-")
     fig, axs = plt.subplots(len(exp.runs), 1, figsize=(9, 3 * len(exp.runs)), sharex=True)
     for a, (name, r) in zip(np.atleast_1d(axs), exp.runs.items(), strict=True):
         a.plot(r.t, r.leader_alt, "k", label="leader")
