@@ -93,6 +93,9 @@ class LearnerConfig:
     trust_region: float = 25.0
     reference_radius: float = 0.5
     """Candidates farther than this (relative) from the nominal Riccati gain are rejected."""
+    p_trust_region: float = 10.0
+    """Freeze learning at once when a candidate's P is farther than this (relative,
+    Frobenius) from the nominal Riccati P (the critic is diverging)."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,9 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    """Peers learn each other's locators from their neighbours and connect directly; off:
+    only the configured ``connect`` endpoints (and incoming sessions) are used."""
     lease_s: float | None = None
     user_password_file: str | None = None
     tls_root_ca: str | None = None
@@ -140,6 +146,18 @@ class TimingConfig:
 
 
 @dataclass(frozen=True)
+class FailsafeSettings:
+    """``[failsafe]``: the agent's own timers (the autopilot's GUID_TIMEOUT / FS_GCS_TIMEOUT /
+    COM_OF_LOSS_T act on their own, after ours)."""
+
+    leader_lost_s: float = 3.0
+    leader_land_s: float = 10.0
+    clear_s: float = 1.0
+    max_jump_m: float = 5.0
+    max_speed_mps: float = 10.0
+
+
+@dataclass(frozen=True)
 class SwarmConfig:
     name: str
     agents: tuple[AgentConfig, ...]
@@ -150,6 +168,7 @@ class SwarmConfig:
     limits: Limits = field(default_factory=Limits)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
     problem: str = "altitude"
     Q_diag: tuple[float, ...] = (0.5, 5.0, 40.0, 20.0)
     R_diag: tuple[float, ...] = (1.0,)
@@ -285,6 +304,19 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     )
     t.done()
 
+    fs = top.section("failsafe")
+    failsafe = FailsafeSettings(
+        leader_lost_s=fs.get("leader_lost_s", "float", 3.0, lo=0.1, hi=600.0),
+        leader_land_s=fs.get("leader_land_s", "float", 10.0, lo=0.2, hi=3600.0),
+        clear_s=fs.get("clear_s", "float", 1.0, lo=0.0, hi=600.0),
+        max_jump_m=fs.get("max_jump_m", "float", 5.0, lo=0.01, hi=1e4, lo_open=True),
+        max_speed_mps=fs.get("max_speed_mps", "float", 10.0, lo=0.01, hi=1e3, lo_open=True),
+    )
+    fs.done()
+    if failsafe.leader_land_s <= failsafe.leader_lost_s:
+        raise ConfigError("failsafe.leader_land_s: must be longer than failsafe.leader_lost_s "
+                          f"({failsafe.leader_land_s} <= {failsafe.leader_lost_s})")
+
     lp = top.section("leader_profile")
     profile = LeaderProfile(
         low_m=lp.get("low_m", "float", 2.0, lo=0.2, hi=1000.0),
@@ -313,6 +345,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         trust_region=ln.get("trust_region", "float", 25.0, lo=0.0, hi=1e6, lo_open=True),
         reference_radius=ln.get("reference_radius", "float", 0.5, lo=0.0, hi=1e6,
                                 lo_open=True),
+        p_trust_region=ln.get("p_trust_region", "float", 10.0, lo=0.0, hi=1e9, lo_open=True),
     )
     ln.done()
 
@@ -351,6 +384,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         connect=z.get("connect", "str_list", ()),
         listen=z.get("listen", "str_list", ()),
         multicast_scouting=z.get("multicast_scouting", "bool", False),
+        gossip_scouting=z.get("gossip_scouting", "bool", True),
         lease_s=z.get("lease_s", "float", None, lo=0.1, hi=3600.0),
         user_password_file=z.get("user_password_file", "str", None),
         tls_root_ca=z.get("tls_root_ca", "str", None),
@@ -450,7 +484,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
                        leader_profile=profile, learner=learner, estimator=estimator,
                        limits=limits, zenoh=zen,
-                       timing=timing, problem=problem, Q_diag=Q, R_diag=R, Q_accel=Q_accel,
+                       timing=timing, failsafe=failsafe, problem=problem, Q_diag=Q, R_diag=R,
+                       Q_accel=Q_accel,
                        state_dir=state_dir, source=source)
 
 

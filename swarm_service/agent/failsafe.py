@@ -2,22 +2,31 @@
 
 States, highest priority first::
 
-    LINK_LOST    no HEARTBEAT / position for link_lost_s: our HEARTBEAT stops (the autopilot's
-                 own GCS failsafe and GUID_TIMEOUT take over); cleared only by a fresh link
-    LEADER_LAND  leader lost for leader_land_s: land (latched: never clears)
+    LINK_LOST    no position/HEARTBEAT from the autopilot for link_lost_s: our HEARTBEAT and
+                 setpoints stop (the autopilot's own GUID_TIMEOUT / GCS failsafe take over).
+                 Cleared only by a fresh link *and* a HEARTBEAT received after the loss was
+                 detected, so that mode and arming are re-read, never assumed.
+    OVERRIDE     the vehicle is not armed in GUIDED (OFFBOARD): a pilot, a GCS or the
+                 autopilot's own failsafe has taken it.  We stay passive (no setpoints, no
+                 learning) and resume only after clear_s of armed + GUIDED again.
+    LEADER_LAND  leader lost for leader_land_s: land (latched: never clears).
     LEADER_HOLD  no fresh leader state (directly or through a neighbour with a path to the
-                 leader) for leader_lost_s: hold the last formation altitude, learning paused;
-                 cleared after clear_s of continuous fresh leader information
+                 leader) for leader_lost_s, or the leader's liveliness token is gone: hold the
+                 last formation altitude, learning paused; cleared after clear_s of
+                 continuous fresh leader information (and the token back).
     NOMINAL
 
 The leader timers arm at the first leader information: a follower that is airborne before
 the leader's first state does not count that wait as "leader lost".  Implausible leader
 states (a jump beyond ``max_jump_m`` or a climb rate beyond ``max_speed_mps``, like ArduPilot
-Follow's FOLL_DIST_MAX) are ignored and counted by :func:`plausible`.
+Follow's FOLL_DIST_MAX) are ignored and counted by :func:`plausible`; the agent also ignores
+neighbours whose state is stale or whose liveliness token is gone (they leave the observer's
+weights), so losing the last path to the leader is leader loss.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -26,7 +35,13 @@ class Mode(IntEnum):
     NOMINAL = 0
     LEADER_HOLD = 1
     LEADER_LAND = 2
-    LINK_LOST = 3
+    OVERRIDE = 3
+    LINK_LOST = 4
+
+    @property
+    def flying(self) -> bool:
+        """Whether the agent commands the vehicle in this mode."""
+        return self in (Mode.NOMINAL, Mode.LEADER_HOLD, Mode.LEADER_LAND)
 
 
 @dataclass(frozen=True)
@@ -38,23 +53,51 @@ class FailsafeConfig:
     max_jump_m: float = 5.0
     max_speed_mps: float = 10.0
 
+    def __post_init__(self) -> None:
+        for name in ("link_lost_s", "leader_lost_s", "leader_land_s", "max_jump_m",
+                     "max_speed_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"failsafe {name} must be a positive number, got {v}")
+        if not (math.isfinite(self.clear_s) and self.clear_s >= 0):
+            raise ValueError(f"failsafe clear_s must be >= 0, got {self.clear_s}")
+        if self.leader_land_s <= self.leader_lost_s:
+            raise ValueError("failsafe leader_land_s must be longer than leader_lost_s")
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """What the newest HEARTBEAT says; ``received_s`` on the failsafe's clock."""
+
+    armed: bool
+    guided: bool
+    received_s: float
+
 
 class Failsafe:
     def __init__(self, cfg: FailsafeConfig) -> None:
         self.cfg = cfg
         self.mode = Mode.NOMINAL
-        self._link_bad_since: float | None = None
         self._leader_seen = False
         self._leader_last: float | None = None
         self._leader_back_since: float | None = None
+        self._link_lost_at: float | None = None
+        self._ready_since: float | None = None
         self.land_latched = False
         self.transitions: list[tuple[float, Mode, Mode]] = []
 
-    def update(self, now: float, link_age_s: float, leader_fresh: bool) -> Mode:
-        """Advance to ``now``: ``link_age_s`` is the age of the newest autopilot telemetry;
-        ``leader_fresh`` whether a fresh leader state (or a path to the leader) is in hand."""
+    def update(self, now: float, link_age_s: float, leader_fresh: bool,
+               leader_gone: bool = False, vehicle: VehicleView | None = None) -> Mode:
+        """Advance to ``now``.
+
+        ``link_age_s`` is the age of the newest autopilot telemetry; ``leader_fresh`` whether
+        a fresh, plausible leader state (or a neighbour's path to the leader) is in hand;
+        ``leader_gone`` whether the leader's liveliness token was seen and has disappeared;
+        ``vehicle`` the newest HEARTBEAT (None: assume armed in GUIDED, e.g. in unit use).
+        """
         c = self.cfg
-        if leader_fresh:
+        fresh = leader_fresh and not leader_gone
+        if fresh:
             self._leader_seen = True
             self._leader_last = now
             if self._leader_back_since is None:
@@ -65,11 +108,27 @@ class Failsafe:
                                                         self._leader_last is not None) else 0.0
         if leader_lost_for >= c.leader_land_s:
             self.land_latched = True
-        if link_age_s >= c.link_lost_s:
+        ready = vehicle is None or (vehicle.armed and vehicle.guided)
+        if not ready:
+            self._ready_since = None
+        elif self._ready_since is None:
+            self._ready_since = now
+        link_bad = link_age_s >= c.link_lost_s
+        if link_bad and self._link_lost_at is None:
+            self._link_lost_at = now
+        if (not link_bad and self._link_lost_at is not None and vehicle is not None
+                and vehicle.received_s > self._link_lost_at):
+            self._link_lost_at = None  # link back and a HEARTBEAT re-read after the loss
+        if not link_bad and self._link_lost_at is not None and vehicle is None:
+            self._link_lost_at = None
+        if self._link_lost_at is not None:
             new = Mode.LINK_LOST
+        elif not ready or (self.mode in (Mode.OVERRIDE, Mode.LINK_LOST) and
+                           self._ready_since is not None and now - self._ready_since < c.clear_s):
+            new = Mode.OVERRIDE
         elif self.land_latched:
             new = Mode.LEADER_LAND
-        elif leader_lost_for >= c.leader_lost_s:
+        elif leader_lost_for >= c.leader_lost_s or (leader_gone and self._leader_seen):
             new = Mode.LEADER_HOLD
         elif self.mode == Mode.LEADER_HOLD and not (
                 self._leader_back_since is not None and now - self._leader_back_since >= c.clear_s):
@@ -85,6 +144,8 @@ class Failsafe:
 def plausible(prev_alt_m: float | None, prev_t: float | None, alt_m: float, vz_mps: float,
               t: float, cfg: FailsafeConfig) -> bool:
     """Whether a leader state is believable after the previous accepted one."""
+    if not (math.isfinite(alt_m) and math.isfinite(vz_mps)):
+        return False
     if abs(vz_mps) > cfg.max_speed_mps:
         return False
     if prev_alt_m is None or prev_t is None:

@@ -8,8 +8,11 @@ budget (``deadline_s``) measured from the submission; a step that finishes later
 accepted one and otherwise keeps flying the previous gain.  Decisions go back to the worker,
 which applies them to the learner before its next step and persists accepted gains.
 
-After ``max_consecutive_rejections`` rejections in a row the learner is *frozen* (no more
-samples; the last accepted gain stays) and says so.
+The learner is *frozen* (no more samples; the last accepted gain stays) and says why when it
+diverges: after ``max_consecutive_rejections`` rejections in a row
+(``frozen_reason = "rejections"``), or at once when a candidate's value kernel ``P`` is
+non-finite or leaves the trust region around the nominal Riccati ``P*``
+(``‖P − P*‖_F > p_trust_region · ‖P*‖_F``; ``frozen_reason = "p_diverged"``).
 """
 
 from __future__ import annotations
@@ -79,6 +82,9 @@ class LearnerCounters:
     """Samples not learned from because the worker was behind (queue full)."""
     consecutive_rejections: int = 0
     frozen: bool = False
+    frozen_reason: str = ""
+    """"rejections" or "p_diverged" once frozen."""
+    frozen_at_s: float | None = None
 
 
 class LearnerWorker:
@@ -87,7 +93,8 @@ class LearnerWorker:
     def __init__(self, learner: Learner, Ad: Array, Bd: Array, limits: GuardLimits,
                  deadline_s: float, clock: Clock, max_consecutive_rejections: int = 25,
                  inject_delay_s: float = 0.0, on_accepted: Callable[[Learner], None] | None = None,
-                 queue_size: int = 4, sleep: Callable[[float], None] = time.sleep) -> None:
+                 queue_size: int = 4, sleep: Callable[[float], None] = time.sleep,
+                 reference_P: Array | None = None, p_trust_region: float = 10.0) -> None:
         self.learner = learner
         self.Ad, self.Bd, self.limits = Ad, Bd, limits
         self.deadline_s = deadline_s
@@ -96,6 +103,8 @@ class LearnerWorker:
         self.max_rej = max_consecutive_rejections
         self.on_accepted = on_accepted
         self._sleep = sleep
+        self.reference_P = None if reference_P is None else np.array(reference_P)
+        self.p_trust_region = p_trust_region
         self.K = np.array(learner.K)
         self.counters = LearnerCounters()
         self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
@@ -192,6 +201,10 @@ class LearnerWorker:
                 continue
             reason: str | None = "late" if late else r.reason
             old = self.K
+            if self._p_diverged(c.P):
+                if reason is None:
+                    reason = "trust_region" if np.all(np.isfinite(c.P)) else "non_finite"
+                self._freeze("p_diverged", now_s)
             if reason is None:
                 self.K = np.array(c.K)
                 cn.accepted += 1
@@ -200,7 +213,7 @@ class LearnerWorker:
                 cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
                 cn.consecutive_rejections += 1
                 if cn.consecutive_rejections >= self.max_rej:
-                    cn.frozen = True
+                    self._freeze("rejections", now_s)
             self._decisions.put((c, reason is None))
             events.append(GainEvent(
                 t_s=now_s, accepted=reason is None, reason=reason or "accepted",
@@ -209,8 +222,22 @@ class LearnerWorker:
                 elapsed_ms=r.elapsed_s * 1e3, samples=c.samples))
         return events
 
+    def _p_diverged(self, P: Array) -> bool:
+        if not np.all(np.isfinite(P)):
+            return True
+        ref = self.reference_P
+        if ref is None or ref.shape != np.shape(P):
+            return False
+        return bool(np.linalg.norm(P - ref) > self.p_trust_region * np.linalg.norm(ref))
+
+    def _freeze(self, why: str, now_s: float) -> None:
+        cn = self.counters
+        if not cn.frozen:
+            cn.frozen, cn.frozen_reason, cn.frozen_at_s = True, why, now_s
+
     def snapshot(self) -> dict[str, Any]:
         cn = self.counters
         return {"steps": cn.steps, "deadline_misses": cn.deadline_misses,
                 "accepted": cn.accepted, "rejected": dict(cn.rejected),
-                "dropped_samples": cn.dropped_samples, "frozen": cn.frozen}
+                "dropped_samples": cn.dropped_samples, "frozen": cn.frozen,
+                "frozen_reason": cn.frozen_reason}

@@ -34,7 +34,7 @@ from swarm_service.agent.controller import (
     LeaderController,
     VerticalState,
 )
-from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, plausible
+from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView, plausible
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
@@ -139,7 +139,8 @@ class Agent:
         self.health = Health()
         self.loop = FixedRateLoop(cfg.timing.period_s, clock, time.sleep)
         self._stop_requested = threading.Event()
-        self.K_star = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd).K
+        nominal = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd)
+        self.K_star, self.P_star = nominal.K, nominal.P
         self.follower: FollowerController | None = None
         self.leader: LeaderController | None = None
         self.worker: LearnerWorker | None = None
@@ -151,7 +152,17 @@ class Agent:
         self.setpoints_sent = 0
         self.resumed_from: str | None = None
         self._rate_hist: deque[tuple[float, int]] = deque(maxlen=11)
-        self.failsafe = Failsafe(FailsafeConfig(link_lost_s=cfg.timing.link_lost_s))
+        fs = cfg.failsafe
+        self.failsafe = Failsafe(FailsafeConfig(
+            link_lost_s=cfg.timing.link_lost_s, leader_lost_s=fs.leader_lost_s,
+            leader_land_s=fs.leader_land_s, clear_s=fs.clear_s, max_jump_m=fs.max_jump_m,
+            max_speed_mps=fs.max_speed_mps))
+        self._ever_alive: set[str] = set()
+        self._gone: frozenset[str] = frozenset()
+        self._was_flying = True
+        self._reported_frozen = False
+        self._last_reopen_s = -math.inf
+        self.link_recoveries = 0
         self.implausible_leader_states = 0
         self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
         self._leader_rejected_seq: int | None = None
@@ -182,7 +193,8 @@ class Agent:
             auth = UserPasswordAuth(self.me.id, Path(z.user_password_file))
         return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
                          listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s, auth=auth)
+                         multicast_scouting=z.multicast_scouting,
+                         gossip_scouting=z.gossip_scouting, lease_s=z.lease_s, auth=auth)
 
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""
@@ -332,7 +344,8 @@ class Agent:
                                              reference_K=self.K_star,
                                              reference_radius=cfg.learner.reference_radius),
                 deadline, self.clock, cfg.learner.max_consecutive_rejections,
-                cfg.learner.inject_delay_ms / 1e3, on_accepted=persist)
+                cfg.learner.inject_delay_ms / 1e3, on_accepted=persist,
+                reference_P=self.P_star, p_trust_region=cfg.learner.p_trust_region)
 
     # ------------------------------------------------------------------ flight
 
@@ -348,7 +361,10 @@ class Agent:
         out: list[tuple[float, Array]] = []
         ages: dict[str, float] = {}
         hops: int | None = None
+        max_hops = len(cfg.agents) - 1  # no simple path is longer: beyond it, a stale loop
         for nb in nbs:
+            if nb in self._gone:
+                continue  # its liveliness token was seen and is gone: out of the weights
             got = self._bus.latest(nb)
             if got is None:
                 continue
@@ -370,7 +386,7 @@ class Agent:
                     continue
                 self._leader_prev = (st.altitude_m, now_rx)
             out.append((cfg.topology.observer_gain, np.array(st.zeta)))
-            if st.hops_to_leader is not None:
+            if st.hops_to_leader is not None and st.hops_to_leader + 1 <= max_hops:
                 h = st.hops_to_leader + 1
                 hops = h if hops is None else min(hops, h)
         return out, hops, ages
@@ -382,6 +398,8 @@ class Agent:
         link, bus, cfg, me = self._link, self._bus, self.cfg, self.me
         now = info.start_s
         self._tick_count += 1
+        if not link.connected and now - self._last_reopen_s >= 2.0:
+            self._reopen(link, now)
         link.drain()
         pos = link.last_position
         pos_age = link.position_age_s()
@@ -396,6 +414,9 @@ class Agent:
                 self.progress(f"{me.id}: autopilot link lost (position {pos_age:.1f} s old); "
                               "HEARTBEAT withheld")
         self.health.healthy = healthy
+        alive = bus.alive()
+        self._ever_alive |= alive
+        self._gone = frozenset(self._ever_alive - alive)
         for cmd in bus.take_commands():
             if cmd.body.name.value == "land":
                 self.progress(f"{me.id}: land requested by {cmd.sender}")
@@ -411,55 +432,104 @@ class Agent:
             pos.north_m, pos.east_m, pos.v_north_mps, pos.v_east_mps,
             hold_north_m=self.hold[0], hold_east_m=self.hold[1],
             gains=HorizontalHoldGains(1.0, 2.0, max(cfg.limits.horizontal_accel_mps2, 0.01)))
-        events: list[GainEvent] = []
+        hb = link.last_heartbeat
+        vehicle = (VehicleView(bool(hb.armed), link.in_guided_mode(), now - hb_age)
+                   if hb is not None else None)
+        if vehicle is not None and not vehicle.armed:
+            # disarmed under us (landed by the autopilot's failsafe, or by a pilot): never
+            # re-arm on our own; the agent's flight is over
+            self.progress(f"{me.id}: the vehicle disarmed (mode {hb.mode_name if hb else '?'});"
+                          " stopping")
+            self.request_stop("vehicle disarmed")
+            return
+        nb: list[tuple[float, Array]] = []
+        hops: int | None = 0
         ages: dict[str, float] = {}
+        if self.follower is not None:
+            nb, hops, ages = self._neighbour_states(time.time())
+        before = self.failsafe.mode
+        mode = self.failsafe.update(now, pos_age, hops is not None,
+                                    cfg.leader.id in self._gone and self.follower is not None,
+                                    vehicle)
+        if mode != before:
+            self.log.write("failsafe", mode=mode.name, previous=before.name,
+                           armed=vehicle.armed if vehicle else None,
+                           guided=vehicle.guided if vehicle else None,
+                           autopilot_mode=hb.mode_name if hb else None)
+            self.progress(f"{me.id}: failsafe {before.name} -> {mode.name}"
+                          + (f" (autopilot {hb.mode_name}, "
+                             f"{'armed' if hb.armed else 'disarmed'})" if hb else ""))
+            if mode.flying and not before.flying:
+                # control resumes only after mode and arming were re-read from a HEARTBEAT
+                # received after the loss; the controller restarts bumplessly from here
+                self.link_recoveries += 1
+                if self.follower is not None:
+                    self.follower.initialise(meas)
+                self.log.write("resume_control", altitude_m=meas.altitude_m,
+                               autopilot_mode=hb.mode_name if hb else None)
+        if mode == Mode.LEADER_LAND:
+            self.request_stop("leader lost")
+            return
+        events: list[GainEvent] = []
+        a_up = 0.0
+        publish = True
         if self.leader is not None:
-            a_up, v = self.leader.step(meas, t)
-            zeta: Array = v
-            hops: int | None = 0
+            if mode.flying:
+                a_up, zeta = self.leader.step(meas, t)
+            else:
+                zeta = np.array([meas.altitude_m, meas.climb_rate_mps])
+                # a leader whose telemetry is stale has nothing true to tell its followers
+                publish = mode != Mode.LINK_LOST
             role = Role.LEADER
             ref = self.leader.reference(t)[0]
             formation_error = meas.altitude_m - ref
         else:
             assert self.follower is not None
-            nb, hops, ages = self._neighbour_states(time.time())
+            role = Role.FOLLOWER
             regular = info.skipped_before == 0 and abs(info.dt_s - self.pr.Ts) < 0.5 * self.pr.Ts
-            before = self.failsafe.mode
-            mode = self.failsafe.update(now, pos_age, hops is not None)
-            if mode != before:
-                self.log.write("failsafe", mode=mode.name, previous=before.name)
-                self.progress(f"{me.id}: failsafe {before.name} -> {mode.name}")
-            if mode == Mode.LEADER_LAND:
-                self.request_stop("leader lost")
-                return
             if mode == Mode.LEADER_HOLD:
                 self.follower.hold()
                 nb, regular = [], False
-            out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
-            a_up = out.a_up_mps2
-            zeta = out.zeta
-            role = Role.FOLLOWER
+            if mode.flying:
+                out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
+                a_up = out.a_up_mps2
+                zeta = out.zeta
+            else:
+                # passive (link lost / autopilot override): no command, no learning; keep the
+                # last leader estimate and do not offer ourselves as a path to the leader
+                zeta = (self.follower.zeta if self.follower.zeta is not None
+                        else np.array([meas.altitude_m - me.offset_m, 0.0]))
+                hops = None
+                out = None
             lead = bus.latest(cfg.leader.id)
             formation_error = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
                                if lead is not None else float("nan"))
             ref = (lead[0].body.altitude_m + me.offset_m) if lead is not None else float("nan")
             if self.worker is not None:
-                if out.sample is not None:
+                if out is not None and out.sample is not None:
                     self.worker.submit(*out.sample)
                 events = self.worker.poll(t)
                 for ev in events:
                     if ev.accepted:
                         self.follower.set_gain(np.array(ev.new_K))
+                snap = self.worker.counters
+                if snap.frozen and not self._reported_frozen:
+                    self._reported_frozen = True
+                    self.log.write("learner_frozen", reason=snap.frozen_reason,
+                                   K=self.follower.K.ravel().tolist())
+                    self.progress(f"{me.id}: learning frozen ({snap.frozen_reason}); flying the "
+                                  f"last accepted gain {np.round(self.follower.K, 4).tolist()}")
         if healthy:
-            if link.send_accel_setpoint(a_n, a_e, a_up):
+            if mode.flying and link.send_accel_setpoint(a_n, a_e, a_up):
                 self.setpoints_sent += 1
             if now - self.health.last_heartbeat_sent >= 1.0:
                 link.send_heartbeat()
                 self.health.last_heartbeat_sent = now
         self.last_formation_error = formation_error
         try:
-            bus.publish_state(State(role, tuple(float(v) for v in zeta), hops, meas.altitude_m,
-                                    meas.climb_rate_mps))
+            if publish:
+                bus.publish_state(State(role, tuple(float(v) for v in zeta), hops,
+                                        meas.altitude_m, meas.climb_rate_mps))
         except SwarmError as e:
             self.health.events.append(f"state not published: {e}")
         for ev in events:
@@ -489,6 +559,22 @@ class Agent:
                 bus.publish_telemetry(self.telemetry(ages, pos_age, hb_age, link))
             except SwarmError as e:
                 self.health.events.append(f"telemetry not published: {e}")
+
+    def _reopen(self, link: Any, now: float) -> None:
+        """The transport closed (TCP reset, autopilot reboot): try to reopen it, briefly.
+
+        A success only re-opens the byte stream and re-requests the streams; the failsafe
+        still waits for a HEARTBEAT to re-read mode and arming before control resumes.
+        """
+        self._last_reopen_s = now
+        try:
+            hb = self._link.reconnect(1.0)
+        except SwarmError as e:
+            self.health.events.append(f"reconnect failed: {e}")
+            return
+        self.log.write("link_reopened", autopilot_mode=hb.mode_name, armed=bool(hb.armed))
+        self.progress(f"{self.me.id}: autopilot link re-opened (mode {hb.mode_name}, "
+                      f"{'armed' if hb.armed else 'disarmed'})")
 
     def _measured_rate(self, now: float) -> float:
         """Ticks per second over the last ~2 s (measured, not the configured rate)."""
@@ -527,6 +613,8 @@ class Agent:
             "gain_updates_rejected": int(sum(w.get("rejected", {}).values())),
             "rejected_by_reason": dict(w.get("rejected", {})),
             "learner_frozen": bool(w.get("frozen", False)),
+            "learner_frozen_reason": str(w.get("frozen_reason", "")),
+            "link_recoveries": self.link_recoveries,
             "learner_dropped_samples": int(w.get("dropped_samples", 0)),
             "last_update_age_s": (now - self.last_update_t) if self.last_update_t else -1.0,
             "neighbour_age_s": {k: round(v, 3) for k, v in ages.items()},

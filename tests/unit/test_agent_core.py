@@ -351,3 +351,89 @@ def test_deadline_fallback_with_a_fake_clock():
     assert w.counters.deadline_misses == 40  # every step: 40 ms of (fake) work > 25 ms
     assert events and all(e.reason == "late" for e in events)
     np.testing.assert_array_equal(w.K, K0)
+
+
+def _fake_candidate(K, P, samples=50):
+    from swarm_service.control.hdp import Candidate
+
+    return Candidate(K=np.array(K), P=np.array(P), theta=np.zeros(3), samples=samples)
+
+
+class _ScriptedLearner:
+    """Proposes the candidates it is given, one per sample (a diverging critic on demand)."""
+
+    kind = "scripted"
+
+    def __init__(self, K0, script):
+        self.K = np.array(K0)
+        self.script = list(script)
+
+    def observe(self, xi, u, xi_next):
+        return self.script.pop(0) if self.script else None
+
+    def accept(self, c):
+        self.K = c.K
+
+    def reject(self, c):
+        pass
+
+
+def _drain(w, n):
+    deadline = time.monotonic() + 5
+    events = []
+    while w.counters.steps < n and time.monotonic() < deadline:
+        events += w.poll(0.0)
+        time.sleep(0.002)
+    return events
+
+
+def test_a_critic_leaving_the_p_trust_region_freezes_learning_at_once():
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+    K0 = initial_gain(pr, discrete=True)
+    script = [_fake_candidate(nominal.K, nominal.P * 1.05),       # fine: accepted
+              _fake_candidate(nominal.K, nominal.P * 40.0),       # P far out: freeze
+              _fake_candidate(nominal.K, nominal.P)]              # never looked at
+    w = LearnerWorker(_ScriptedLearner(K0, script), Ad, Bd, GuardLimits(), 1.0,
+                      time.monotonic, reference_P=nominal.P, p_trust_region=10.0,
+                      queue_size=10)
+    with w:
+        for _ in range(2):
+            w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+        events = _drain(w, 2)
+        w.submit(np.zeros(4), np.zeros(1), np.zeros(4))  # ignored: frozen
+        time.sleep(0.05)
+        events += w.poll(0.0)
+    assert [e.accepted for e in events] == [True, False]
+    assert events[1].reason == "trust_region"
+    assert w.counters.frozen and w.counters.frozen_reason == "p_diverged"
+    assert w.snapshot()["frozen_reason"] == "p_diverged"
+    np.testing.assert_allclose(w.K, nominal.K)  # the last accepted gain stays
+    assert w.counters.steps == 2
+
+
+def test_a_non_finite_critic_freezes_and_consecutive_rejections_freeze_with_their_reason():
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+    K0 = initial_gain(pr, discrete=True)
+    bad = nominal.P.copy()
+    bad[0, 0] = np.nan
+    w = LearnerWorker(_ScriptedLearner(K0, [_fake_candidate(nominal.K, bad)]), Ad, Bd,
+                      GuardLimits(), 1.0, time.monotonic, reference_P=nominal.P)
+    with w:
+        w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+        ev = _drain(w, 1)
+    assert ev[0].reason == "non_finite" and w.counters.frozen_reason == "p_diverged"
+    np.testing.assert_array_equal(w.K, K0)
+    # three not-PD candidates in a row with max_consecutive_rejections=3
+    notpd = _fake_candidate(nominal.K, -nominal.P)
+    w = LearnerWorker(_ScriptedLearner(K0, [notpd] * 3), Ad, Bd, GuardLimits(), 1.0,
+                      time.monotonic, max_consecutive_rejections=3, queue_size=10)
+    with w:
+        for _ in range(3):
+            w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+        ev = _drain(w, 3)
+    assert [e.reason for e in ev] == ["not_pd"] * 3
+    assert w.counters.frozen and w.counters.frozen_reason == "rejections"
