@@ -30,6 +30,10 @@ class RunLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.agent = agent_id
         self._f: IO[str] | None = open(self.path, "a", buffering=1, encoding="utf-8")  # noqa: SIM115
+        if _ends_torn(self.path):
+            # the previous process died mid-line: end that line, so that our first record
+            # is not glued onto it (read_records skips the torn line, not ours)
+            self._f.write("\n")
 
     def write(self, kind: str, **fields: Any) -> None:
         if self._f is None:
@@ -41,6 +45,18 @@ class RunLog:
         f, self._f = self._f, None
         if f is not None:
             f.close()
+
+
+def _ends_torn(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() == 0:
+                return False
+            f.seek(-1, 2)
+            return f.read(1) != b"\n"
+    except OSError:
+        return False
 
 
 def read_records(path: str | Path) -> list[dict[str, Any]]:

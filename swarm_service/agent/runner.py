@@ -404,8 +404,9 @@ class Agent:
         pos = link.last_position
         pos_age = link.position_age_s()
         hb_age = link.heartbeat_age_s()
-        healthy = pos is not None and pos_age <= cfg.timing.link_lost_s and (
-            hb_age <= max(cfg.timing.link_lost_s, 1.5))
+        hb_fresh = hb_age <= cfg.timing.heartbeat_lost_s
+        healthy = pos is not None and pos_age <= cfg.timing.link_lost_s and hb_fresh
+        link_age = pos_age if hb_fresh else max(pos_age, cfg.timing.link_lost_s)
         if healthy != self.health.healthy:
             self.health.events.append(f"{'link ok' if healthy else 'link lost'}")
             self.log.write("link", healthy=healthy, position_age_s=pos_age,
@@ -448,7 +449,7 @@ class Agent:
         if self.follower is not None:
             nb, hops, ages = self._neighbour_states(time.time())
         before = self.failsafe.mode
-        mode = self.failsafe.update(now, pos_age, hops is not None,
+        mode = self.failsafe.update(now, link_age, hops is not None,
                                     cfg.leader.id in self._gone and self.follower is not None,
                                     vehicle)
         if mode != before:
