@@ -144,8 +144,9 @@ class TimingConfig:
     neighbour_stale_s: float = 0.5
     link_lost_s: float = 1.0
     """Autopilot link lost when the position stream is older than this."""
-    heartbeat_lost_s: float = 3.5
-    """... or when no HEARTBEAT came for this long (they come at 1 Hz: three missed)."""
+    heartbeat_lost_s: float = 5.0
+    """... or when no HEARTBEAT came for this long (1 Hz: five missed, like FS_GCS_TIMEOUT);
+    the position stream is the fast detector, HEARTBEATs carry mode and arming."""
 
 
 @dataclass(frozen=True)
@@ -304,7 +305,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         connect_timeout_s=t.get("connect_timeout_s", "float", 30.0, lo=0.1, hi=3600.0),
         neighbour_stale_s=t.get("neighbour_stale_s", "float", 0.5, lo=0.01, hi=60.0),
         link_lost_s=t.get("link_lost_s", "float", 1.0, lo=0.05, hi=60.0),
-        heartbeat_lost_s=t.get("heartbeat_lost_s", "float", 3.5, lo=1.0, hi=60.0),
+        heartbeat_lost_s=t.get("heartbeat_lost_s", "float", 5.0, lo=1.0, hi=60.0),
     )
     t.done()
 

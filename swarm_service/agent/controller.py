@@ -136,6 +136,28 @@ class FollowerController:
         self._z1_for(self.K, x - self.formation_point(zeta), 0.0)
         self._prev = None
 
+    def track_leader(self, neighbours: Sequence[tuple[float, Array]], dt: float) -> Array:
+        """Advance only the leader observer (eq. 9) while we do not command the vehicle, so
+        that the formation point is current when control resumes."""
+        if self.zeta is not None:
+            self.zeta = self.observer(self.zeta, neighbours, dt)
+        elif neighbours:
+            self.zeta = np.array(neighbours[0][1], dtype=np.float64)
+        return self.zeta if self.zeta is not None else np.zeros(self.pr.q)
+
+    def resume(self, meas: VerticalState) -> None:
+        """Take control back after a gap (link lost, autopilot override).
+
+        The filter restarts at the fresh measurement, the internal-model state from before the
+        gap is kept (it carries the steady-state effort, e.g. a disturbance it was taking
+        out), and so the formation error accumulated meanwhile is corrected at once by the
+        state feedback instead of being absorbed into the integrators.  The sample spanning
+        the gap is not handed to the learner.
+        """
+        if self.estimator is not None:
+            self.estimator.reset(meas.climb_rate_mps, meas.altitude_m)
+        self._prev = None
+
     def set_gain(self, K: Array, bumpless: bool = True) -> None:
         """Swap the gain; with ``bumpless`` the integrator is shifted so ``u`` is continuous.
 

@@ -465,7 +465,7 @@ class Agent:
                 # received after the loss; the controller restarts bumplessly from here
                 self.link_recoveries += 1
                 if self.follower is not None:
-                    self.follower.initialise(meas)
+                    self.follower.resume(meas)
                 self.log.write("resume_control", altitude_m=meas.altitude_m,
                                autopilot_mode=hb.mode_name if hb else None)
         if mode == Mode.LEADER_LAND:
@@ -496,11 +496,10 @@ class Agent:
                 a_up = out.a_up_mps2
                 zeta = out.zeta
             else:
-                # passive (link lost / autopilot override): no command, no learning; keep the
-                # last leader estimate and do not offer ourselves as a path to the leader
-                zeta = (self.follower.zeta if self.follower.zeta is not None
-                        else np.array([meas.altitude_m - me.offset_m, 0.0]))
-                hops = None
+                # passive (link lost / autopilot override): no command, no learning; the
+                # leader observer keeps running on the neighbours' states so that the
+                # formation point is current when control resumes
+                zeta = self.follower.track_leader(nb, info.dt_s)
                 out = None
             lead = bus.latest(cfg.leader.id)
             formation_error = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m

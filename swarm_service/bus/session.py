@@ -280,7 +280,17 @@ def config_entries(cfg: BusConfig) -> dict[str, object]:
         "scouting/gossip/enabled": cfg.gossip_scouting,
     }
     if cfg.lease_s is not None:
-        out["transport/link/tx/lease"] = round(cfg.lease_s * 1000.0)
+        lease_ms = round(cfg.lease_s * 1000.0)
+        out["transport/link/tx/lease"] = lease_ms
+        # A short lease means "detect a fade quickly"; recovering quickly needs the session
+        # handshake to give up as quickly (its default of 10 s would hang on a link that
+        # fades during the attempt) and the reconnect back-off to stay short.
+        handshake_ms = max(1000, 2 * lease_ms)
+        out["transport/unicast/open_timeout"] = handshake_ms
+        out["transport/unicast/accept_timeout"] = handshake_ms
+        out["connect/retry"] = {"period_init_ms": min(1000, lease_ms),
+                                "period_max_ms": max(1000, 2 * lease_ms),
+                                "period_increase_factor": 2}
     if cfg.keep_alive_per_lease is not None:
         out["transport/link/tx/keep_alive"] = cfg.keep_alive_per_lease
     if cfg.tls is not None:

@@ -51,7 +51,9 @@ def free_ports(n: int) -> list[int]:
 
 
 def write_config(path: Path, mock_base: int, zports: list[int], n_followers: int = 2,
-                 extra: str = "") -> Path:
+                 extra: str = "", connect: dict[str, list[str]] | None = None) -> Path:
+    """A swarm of a leader and ``n_followers`` on loopback; follower i connects to the Zenoh
+    endpoints of every agent before it unless ``connect`` names its endpoints."""
     offsets = [1.0, -1.0, 2.0, -2.0, 3.0, -3.0]
     lines = ["version = 1", "[swarm]", 'name = "t"', f'state_dir = "{path.parent / "state"}"',
              extra, ""]
@@ -64,8 +66,9 @@ def write_config(path: Path, mock_base: int, zports: list[int], n_followers: int
         if i > 0:
             lines += [f"offset_m = {offsets[i - 1]}",
                       "neighbours = [" + ", ".join(f'"{x}"' for x in ids[:i]) + "]",
-                      "zenoh_connect = [" + ", ".join(f'"tcp/127.0.0.1:{zports[j]}"'
-                                                      for j in range(i)) + "]"]
+                      "zenoh_connect = [" + ", ".join(
+                          f'"{e}"' for e in (connect or {}).get(
+                              aid, [f"tcp/127.0.0.1:{zports[j]}" for j in range(i)])) + "]"]
         lines.append("")
     path.write_text("\n".join(lines))
     return path
