@@ -67,6 +67,10 @@ def _build_parser() -> argparse.ArgumentParser:
     la.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for every agent (repeatable)")
 
+    from swarm_service.ops import router
+
+    router.add_parser(sub)
+
     rp = sub.add_parser("report", help="render the summary and plots of a run folder again")
     rp.add_argument("run_dir", metavar="RUN_DIR")
     rp.add_argument("--json", action="store_true")
@@ -144,6 +148,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from swarm_service.ops.report import report_main
 
             return report_main(args.run_dir, args.json)
+        if args.cmd == "router":
+            from swarm_service.ops import router
+
+            return router.run(args)
         if args.cmd == "monitor":
             from swarm_service.ops import monitor
 

@@ -118,15 +118,35 @@ class Limits:
 
 @dataclass(frozen=True)
 class ZenohConfig:
+    """The ``[zenoh]`` table.  Path values may contain ``{id}``, replaced by the agent's id
+    (one file per agent when several agents share a host and a config)."""
+
     mode: Literal["peer", "client", "router"] = "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = False
     lease_s: float | None = None
     user_password_file: str | None = None
+    """This agent's zenoh password (one line, mode 600); its zenoh user name is its id."""
+    user_password_dictionary: str | None = None
+    """``user:password`` lines of everyone allowed to connect *to* this node (peers that
+    listen; in client mode the router holds it)."""
+    acl: bool = False
+    """Load the per-agent access-control policy (each agent publishes only under its own
+    key prefix) on this node.  Peer mode only: in client mode the router enforces it."""
+    acl_operators: tuple[str, ...] = ("operator",)
+    """Zenoh user names allowed to send commands to every agent (the monitor's)."""
     tls_root_ca: str | None = None
     tls_cert: str | None = None
     tls_key: str | None = None
+    tls_mtls: bool = False
+    """Mutual TLS: present ``tls_cert`` when connecting and require peers' certificates."""
+    tls_verify_name: bool = True
+    """Check the listener's certificate name (SAN) against the host connected to."""
+
+    def path(self, value: str | None, agent_id: str) -> str | None:
+        """``value`` with ``{id}`` replaced by ``agent_id``."""
+        return None if value is None else value.replace("{id}", agent_id)
 
 
 @dataclass(frozen=True)
@@ -356,8 +376,15 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         tls_root_ca=z.get("tls_root_ca", "str", None),
         tls_cert=z.get("tls_cert", "str", None),
         tls_key=z.get("tls_key", "str", None),
+        tls_mtls=z.get("tls_mtls", "bool", False),
+        tls_verify_name=z.get("tls_verify_name", "bool", True),
+        user_password_dictionary=z.get("user_password_dictionary", "str", None),
+        acl=z.get("acl", "bool", False),
+        acl_operators=tuple(_check("zenoh.acl_operators", o, "name")
+                            for o in z.get("acl_operators", "str_list", ("operator",))),
     )
     z.done()
+    _check_zenoh(zen)
 
     raw_agents = data.get("agents")
     top.used.add("agents")
@@ -452,6 +479,28 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
                        limits=limits, zenoh=zen,
                        timing=timing, problem=problem, Q_diag=Q, R_diag=R, Q_accel=Q_accel,
                        state_dir=state_dir, source=source)
+
+
+def _check_zenoh(z: ZenohConfig) -> None:
+    """Cross-field rules of ``[zenoh]`` (each error names the keys)."""
+    if z.acl and z.multicast_scouting:
+        raise ConfigError("zenoh.acl: access control needs zenoh.multicast_scouting = false "
+                          "(a peer discovered by multicast would bypass the ACL)")
+    if z.acl and z.mode == "client":
+        raise ConfigError("zenoh.acl: a client does not enforce the ACL, its router does; "
+                          "load the ACL in the router's config (deploy/zenoh/router-*.json5)")
+    if z.acl and z.user_password_file is None and z.tls_cert is None:
+        raise ConfigError("zenoh.acl: the ACL matches authenticated names; set "
+                          "zenoh.user_password_file (and _dictionary) or zenoh.tls_cert")
+    if z.user_password_dictionary is not None and z.user_password_file is None:
+        raise ConfigError("zenoh.user_password_dictionary: needs zenoh.user_password_file "
+                          "(this agent's own password)")
+    if (z.tls_cert is None) != (z.tls_key is None):
+        raise ConfigError("zenoh.tls_cert and zenoh.tls_key go together")
+    if (z.tls_cert is not None or z.tls_mtls) and z.tls_root_ca is None:
+        raise ConfigError("zenoh.tls_root_ca: required with zenoh.tls_cert / zenoh.tls_mtls")
+    if z.tls_mtls and z.tls_cert is None:
+        raise ConfigError("zenoh.tls_mtls: mutual TLS needs zenoh.tls_cert and zenoh.tls_key")
 
 
 def load(path: str | Path) -> SwarmConfig:

@@ -172,17 +172,38 @@ class Agent:
         signal.signal(signal.SIGTERM, handler)
 
     def _bus_config(self) -> Any:
-        from swarm_service.bus import BusConfig, Mode, UserPasswordAuth, parse_endpoints
+        """The agent's :class:`~swarm_service.bus.BusConfig` from ``[zenoh]`` (and its own
+        ``zenoh_listen`` / ``zenoh_connect``): mode, endpoints, lease, user/password, TLS or
+        mTLS, and the per-agent ACL.  ``{id}`` in a path is this agent's id."""
+        from swarm_service.bus import (
+            BusConfig,
+            Mode,
+            TlsConfig,
+            UserPasswordAuth,
+            agent_acl,
+            parse_endpoints,
+        )
 
-        z = self.cfg.zenoh
-        listen = self.me.zenoh_listen or z.listen
-        connect = self.me.zenoh_connect or z.connect
+        z, me = self.cfg.zenoh, self.me
+        listen = me.zenoh_listen or z.listen
+        connect = me.zenoh_connect or z.connect
         auth = None
-        if z.user_password_file:
-            auth = UserPasswordAuth(self.me.id, Path(z.user_password_file))
+        pw = z.path(z.user_password_file, me.id)
+        if pw is not None:
+            dictionary = z.path(z.user_password_dictionary, me.id)
+            auth = UserPasswordAuth(me.id, Path(pw), Path(dictionary) if dictionary else None)
+        tls = None
+        ca = z.path(z.tls_root_ca, me.id)
+        if ca is not None:
+            cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
+            tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
+                            mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
+        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators)
+               if z.acl else None)
         return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
                          listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s, auth=auth)
+                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s, auth=auth,
+                         tls=tls, access_control=acl)
 
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""

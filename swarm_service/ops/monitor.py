@@ -39,6 +39,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 from typing import IO, TYPE_CHECKING, Any
 
@@ -540,8 +541,22 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
     lease_s: float | None = None
     mode = Mode.PEER
     connect: list[str] = []
+    password_file: str | None = getattr(args, "password_file", None)
+    tls = None
     if args.config:
         cfg = config.load(args.config)
+        z = cfg.zenoh
+        # The monitor is the zenoh user "operator"; a {id} path template gives its own file.
+        if password_file is None and z.user_password_file and "{id}" in z.user_password_file:
+            password_file = z.path(z.user_password_file, "operator")
+        if z.tls_root_ca:
+            from swarm_service.bus import TlsConfig
+
+            cert = z.path(z.tls_cert, "operator")
+            key = z.path(z.tls_key, "operator")
+            tls = TlsConfig(Path(z.tls_root_ca), Path(cert) if cert else None,
+                            Path(key) if key else None, mtls=z.tls_mtls,
+                            verify_name_on_connect=z.tls_verify_name)
         swarm = args.swarm or cfg.name
         members = _members(args.members) if args.members else tuple(a.id for a in cfg.agents)
         for a in cfg.agents:  # every agent's listener, then the shared connect list
@@ -566,8 +581,11 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
     if args.duration_s is not None and not (args.duration_s > 0
                                             and math.isfinite(args.duration_s)):
         raise ConfigError(f"--duration-s: expected a number > 0, found {args.duration_s}")
+    from swarm_service.bus import UserPasswordAuth
+
+    auth = UserPasswordAuth("operator", Path(password_file)) if password_file else None
     bus = BusConfig(mode=mode, connect=tuple(parse_endpoints(connect)),
-                    multicast_scouting=False, lease_s=lease_s)
+                    multicast_scouting=False, lease_s=lease_s, auth=auth, tls=tls)
     return MonitorOptions(
         swarm=swarm, members=members, bus=bus, json=args.json,
         prometheus=parse_host_port(args.prometheus) if args.prometheus else None,
@@ -585,6 +603,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; "
                         "replaces the endpoints taken from --config)")
+    p.add_argument("--password-file", metavar="FILE",
+                   help="zenoh password of the user 'operator' (one line, chmod 600); default "
+                        "with --config: zenoh.user_password_file with {id} = operator")
     p.add_argument("--json", action="store_true",
                    help="one JSON line per telemetry sample, gain event and liveliness change "
                         "instead of the table")
