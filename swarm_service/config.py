@@ -126,6 +126,8 @@ class ZenohConfig:
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = False
     lease_s: float | None = None
+    reconnect_max_s: float | None = None
+    """Longest wait between attempts to reach a lost router/peer [s] (zenoh: up to 4 s)."""
     user_password_file: str | None = None
     """This agent's zenoh password (one line, mode 600); its zenoh user name is its id."""
     user_password_dictionary: str | None = None
@@ -372,6 +374,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         listen=z.get("listen", "str_list", ()),
         multicast_scouting=z.get("multicast_scouting", "bool", False),
         lease_s=z.get("lease_s", "float", None, lo=0.1, hi=3600.0),
+        reconnect_max_s=z.get("reconnect_max_s", "float", None, lo=0.1, hi=600.0),
         user_password_file=z.get("user_password_file", "str", None),
         tls_root_ca=z.get("tls_root_ca", "str", None),
         tls_cert=z.get("tls_cert", "str", None),

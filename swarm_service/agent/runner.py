@@ -202,8 +202,9 @@ class Agent:
                if z.acl else None)
         return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
                          listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s, auth=auth,
-                         tls=tls, access_control=acl)
+                         multicast_scouting=z.multicast_scouting, lease_s=z.lease_s,
+                         reconnect_max_s=z.reconnect_max_s, auth=auth, tls=tls,
+                         access_control=acl)
 
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""

@@ -15,6 +15,7 @@ Zenoh 1.x config paths used (checked against eclipse-zenoh 1.10.2's default conf
   connect to one listener find each other (a peer_to_peer peer does *not* forward data between
   two other peers: every peer must listen for the gossip mesh to form)
 - ``transport/link/tx/lease`` [ms] and ``transport/link/tx/keep_alive`` (keep-alives per lease)
+- ``connect/retry/{period_init_ms, period_max_ms, period_increase_factor}`` (reconnecting)
 - ``transport/link/tls/{root_ca_certificate, listen_certificate, listen_private_key,
   connect_certificate, connect_private_key, enable_mtls, verify_name_on_connect}``
 - ``transport/auth/usrpwd/{user, password, dictionary_file}``
@@ -170,6 +171,9 @@ class BusConfig:
     default is 10 s."""
     keep_alive_per_lease: int | None = None
     """Keep-alive messages per lease (zenoh default 4)."""
+    reconnect_max_s: float | None = None
+    """Longest wait between attempts to reach a lost connect endpoint (a router) [s]; zenoh's
+    default backs off 1 s, 2 s, 4 s.  1 s rejoins within a second of a link coming back."""
     tls: TlsConfig | None = None
     auth: UserPasswordAuth | None = None
     access_control: Mapping[str, Any] | None = field(default=None, hash=False)
@@ -206,6 +210,10 @@ def validate_bus_config(cfg: BusConfig) -> None:
         raise ConfigError("bus mode router needs at least one listen endpoint")
     if cfg.lease_s is not None and not 0.1 <= cfg.lease_s <= 3600.0:
         raise ConfigError(f"bus lease_s must be in [0.1, 3600] s, got {cfg.lease_s!r}")
+    if cfg.reconnect_max_s is not None and not 0.1 <= cfg.reconnect_max_s <= 600.0:
+        raise ConfigError(
+            f"bus reconnect_max_s must be in [0.1, 600] s, got {cfg.reconnect_max_s!r}"
+        )
     if cfg.keep_alive_per_lease is not None and not 1 <= cfg.keep_alive_per_lease <= 100:
         raise ConfigError(
             f"bus keep_alive_per_lease must be in [1, 100], got {cfg.keep_alive_per_lease!r}"
@@ -283,6 +291,10 @@ def config_entries(cfg: BusConfig) -> dict[str, object]:
         out["transport/link/tx/lease"] = round(cfg.lease_s * 1000.0)
     if cfg.keep_alive_per_lease is not None:
         out["transport/link/tx/keep_alive"] = cfg.keep_alive_per_lease
+    if cfg.reconnect_max_s is not None:
+        ms = round(cfg.reconnect_max_s * 1000.0)
+        out["connect/retry"] = {"period_init_ms": min(1000, ms), "period_max_ms": ms,
+                                "period_increase_factor": 2}  # fmt: skip
     if cfg.tls is not None:
         t = cfg.tls
         tls = "transport/link/tls/"

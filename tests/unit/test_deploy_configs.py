@@ -138,7 +138,8 @@ tls_cert = "{tmp_path}/{{id}}.pem"
 tls_key = "{tmp_path}/{{id}}.key"
 tls_mtls = true
 tls_verify_name = false
-lease_s = 1.0"""
+lease_s = 1.0
+reconnect_max_s = 1.0"""
     cfg = config.parse(_toml(zenoh, 'zenoh_listen = ["tls/0.0.0.0:7447"]'))
     bus = Agent(cfg, AgentOptions("f1", state_dir=tmp_path / "state"))._bus_config()
     assert bus.mode is Mode.PEER and [str(e) for e in bus.listen] == ["tls/0.0.0.0:7447"]
@@ -150,6 +151,22 @@ lease_s = 1.0"""
     assert bus.tls.mtls and not bus.tls.verify_name_on_connect
     assert bus.access_control == agent_acl("demo", ["leader", "f1"], ["operator"])
     assert bus.lease_s == 1.0 and not bus.multicast_scouting
+    from swarm_service.bus.session import config_entries
+
+    (tmp_path / "f1.password").write_text("pw\n")
+    (tmp_path / "f1.password").chmod(0o600)
+    (tmp_path / "users.txt").write_text("leader:a\nf1:pw\n")
+    (tmp_path / "users.txt").chmod(0o600)
+    for name in ("ca.pem", "f1.pem", "f1.key"):
+        (tmp_path / name).write_text("-")
+    entries = config_entries(bus)
+    assert entries["connect/retry"] == {"period_init_ms": 1000, "period_max_ms": 1000,
+                                        "period_increase_factor": 2}  # fmt: skip
+    assert entries["transport/auth/usrpwd/user"] == "f1"
+    assert entries["transport/auth/usrpwd/password"] == "pw"
+    assert entries["transport/link/tls/connect_certificate"] == str(tmp_path / "f1.pem")
+    assert entries["transport/link/tls/enable_mtls"] is True
+    assert entries["access_control"]["default_permission"] == "deny"
 
 
 def test_agent_bus_config_in_client_mode_without_security_is_plain(tmp_path: Path) -> None:
