@@ -77,6 +77,14 @@ def test_acl_in_the_deploy_files_is_the_one_agent_acl_builds_for_the_example_swa
         assert got["enabled"] is True and got["default_permission"] == "deny"
 
 
+def test_the_fleet_config_is_a_client_of_the_ground_router_with_per_agent_passwords() -> None:
+    cfg = config.load(DEPLOY / "swarm-fleet.toml")
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ("tcp/192.168.50.1:7447",)
+    assert not cfg.zenoh.multicast_scouting and cfg.zenoh.lease_s == 1.0
+    assert cfg.zenoh.path(cfg.zenoh.user_password_file, "f1") == "/etc/swarm/zenoh/f1.password"
+    assert [a.id for a in cfg.agents] == ["leader", "f1", "f2"]  # the ACL files' ids
+
+
 def test_router_config_forces_router_mode_and_replaces_listen_endpoints() -> None:
     zc = load_router_config(DEPLOY / "zenoh" / "router.json5",
                             [parse_endpoint("tcp/127.0.0.1:17447")], 2.0)  # fmt: skip
