@@ -105,12 +105,15 @@ def test_agents_fly_through_an_acl_router_and_outsiders_cannot_join_or_forge(
         f = tmp_path / f"{aid}.jsonl"
         return [r for r in read_records(f) if r["type"] == "telemetry"] if f.exists() else []
 
-    deadline = time.monotonic() + 60
-    while not (tel("f1") and tel("f1")[-1]["t_s"] >= 12.0):
-        for a, p in agents.items():
-            assert p.poll() is None, (tmp_path / f"{a}.log").read_text()[-2000:]
-        assert time.monotonic() < deadline, (tmp_path / "f1.log").read_text()[-2000:]
-        time.sleep(0.5)
+    def fly_until(t_s: float) -> None:
+        deadline = time.monotonic() + 60
+        while not (tel("f1") and tel("f1")[-1]["t_s"] >= t_s):
+            for a, p in agents.items():
+                assert p.poll() is None, (tmp_path / f"{a}.log").read_text()[-2000:]
+            assert time.monotonic() < deadline, (tmp_path / "f1.log").read_text()[-2000:]
+            time.sleep(0.5)
+
+    fly_until(1.0)  # both airborne and publishing; the checks below run while they fly
 
     router = f"tcp/127.0.0.1:{rport}"
     members = ["leader", "f1"]
@@ -153,6 +156,7 @@ def test_agents_fly_through_an_acl_router_and_outsiders_cannot_join_or_forge(
     finally:
         f2.close()
     # 4. f1 flew in formation on the leader's (real) states all along.
+    fly_until(12.0)
     for p in agents.values():
         p.send_signal(signal.SIGTERM)
     for a, p in agents.items():
