@@ -4,6 +4,7 @@ errors with status 2."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -30,10 +31,8 @@ def _free_port() -> int:
 def _lines(path: Path) -> list[dict]:
     out = []
     for ln in path.read_text().splitlines():
-        try:
+        with contextlib.suppress(ValueError):  # a partly written last line
             out.append(json.loads(ln))
-        except ValueError:
-            pass
     return out
 
 
