@@ -96,9 +96,12 @@ TELEMETRY_FIELDS: Mapping[str, str] = {
     "zenoh_alive": "names",
     "K": "vector",
     "gain_rel_err": _NUMBER,
+    "failsafe": _TEXT,
+    "learner_frozen_reason": _TEXT,
 }
-OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err"})
-"""Fields only followers publish (the leader has no learned gain)."""
+OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason"})
+"""Fields only followers publish (the leader has no learned gain), or that older agents do
+not publish yet."""
 
 
 def _is_number(v: object) -> bool:
@@ -343,7 +346,7 @@ COLUMNS = (
     Column("ARMED", 5, True), Column("ALT_M", 7), Column("FERR_M", 7), Column("RATE_HZ", 7),
     Column("P99_MS", 7), Column("MISSES", 7), Column("GAIN_OK", 7), Column("GAIN_REJ", 8),
     Column("UPD_AGE", 8), Column("NBR_AGE", 7), Column("HB_AGE", 7), Column("ZENOH", 5, True),
-    Column("HEALTH", 6, True), Column("SEEN", 6),
+    Column("HEALTH", 6, True), Column("FAILSAFE", 11, True), Column("SEEN", 6),
 )  # fmt: skip
 
 
@@ -371,6 +374,16 @@ def _age(v: float | None) -> str:
     return f"{min(v / 3600, 999):.0f}h"
 
 
+def _failsafe_cell(v: Mapping[str, Any]) -> str:
+    """The agent's failsafe mode; ``FROZEN`` when its learning is frozen in NOMINAL."""
+    mode = v.get("failsafe")
+    if not isinstance(mode, str):
+        return "-"
+    if mode == "NOMINAL" and v.get("learner_frozen"):
+        return "FROZEN"
+    return mode[:11]
+
+
 def row_cells(row: AgentRow, now: float) -> list[str]:
     """The table cells of one row (plain text, untruncated)."""
     v = row.values
@@ -395,6 +408,7 @@ def row_cells(row: AgentRow, now: float) -> list[str]:
         _age(v.get("heartbeat_age_s")),
         "alive" if row.alive else "gone",
         "-" if healthy is None else ("ok" if healthy else "BAD"),
+        _failsafe_cell(v),
         "never" if seen is None else _age(seen),
     ]
 
@@ -405,6 +419,10 @@ def _cell_colour(title: str, row: AgentRow, now: float) -> str:
     if title == "HEALTH":
         h = row.values.get("healthy")
         return "" if h is None else (_GREEN if h else _RED)
+    if title == "FAILSAFE":
+        fs = row.values.get("failsafe")
+        return "" if fs in (None, "NOMINAL") and not row.values.get("learner_frozen") else (
+            _RED if fs in ("LINK_LOST", "LEADER_LAND") else _YELLOW)
     if title == "SEEN":
         stale = row.received_at_s is None or now - row.received_at_s > STALE_S
         return _YELLOW if stale else ""

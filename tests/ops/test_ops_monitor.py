@@ -215,7 +215,7 @@ def test_table_is_fixed_width_with_one_row_per_agent() -> None:
     assert f1[:4] == ["f1", "follower", "GUIDED", "yes"]
     assert f1[8:11] == ["2", "5", "3"]  # misses, accepted, rejected
     assert "0.12s" in f1  # the oldest neighbour state
-    assert lines[3].split()[-3:] == ["gone", "-", "never"]
+    assert lines[3].split()[-4:] == ["gone", "-", "-", "never"]
     # Column starts line up under the header.
     start = lines[0].index("MISSES") + len("MISSES")
     assert lines[2][start - 1] == "2" and lines[2][start] == " "
@@ -421,3 +421,17 @@ def test_prometheus_config_scrapes_the_monitor_port() -> None:
     assert "swarm monitor" in text and "--prometheus 0.0.0.0:9108" in text
     assert re.search(r"targets:\s*\[\"[^\"]+:9108\"\]", text)
     assert re.search(r"metrics_path:\s*/metrics", text)
+
+
+def test_failsafe_column_shows_the_mode_and_a_frozen_learner() -> None:
+    m = SwarmModel(["leader", "f1", "f2"])
+    m.apply_telemetry("f1", tele(failsafe="LEADER_HOLD"), 100.0)
+    m.apply_telemetry("f2", tele(failsafe="NOMINAL", learner_frozen=True,
+                                 learner_frozen_reason="p_diverged"), 100.0)
+    m.sync_alive({"f1", "f2"})
+    lines = render_table(list(m.rows.values()), now=100.1).split("\n")
+    col = [c.title for c in COLUMNS].index("FAILSAFE")
+    cells = {line.split()[0]: line.split()[col] for line in lines[1:]}
+    assert cells["f1"] == "LEADER_HOLD" and cells["f2"] == "FROZEN" and cells["leader"] == "-"
+    coloured = render_table(list(m.rows.values()), now=100.1, colour=True)
+    assert "\x1b[33mLEADER_HOLD" in coloured

@@ -166,7 +166,7 @@ def test_injected_learner_delay_counts_misses_and_keeps_the_previous_gain(tmp_pa
 
 
 def test_killing_the_leader_makes_followers_hold_then_land(tmp_path, procs):
-    """#6 failsafe, first slice: leader state gone -> hold after 3 s -> land after 10 s."""
+    """Leader process killed: its liveliness token goes -> hold at once -> land after 10 s."""
     base = free_port_block(3)
     zp = free_ports(3)
     cfg = write_config(tmp_path / "swarm.toml", base, zp)
@@ -195,7 +195,9 @@ def test_killing_the_leader_makes_followers_hold_then_land(tmp_path, procs):
         land = next(r for r in fs if r["mode"] == "LEADER_LAND")
         print(f"{aid}: hold {hold['t'] - t_kill:.2f} s and land {land['t'] - t_kill:.2f} s "
               "after the leader was killed")
-        assert 2.5 <= hold["t"] - t_kill <= 5.0
+        # the leader's liveliness token goes with its process (its TCP sessions reset), so
+        # the hold comes at once; without it, after leader_lost_s (3 s) of stale states
+        assert 0.0 <= hold["t"] - t_kill <= 3.5
         assert 9.5 <= land["t"] - t_kill <= 12.5
         assert next(r for r in recs if r["type"] == "land")["reason"] == "leader lost"
         # while holding, the follower kept its last formation altitude
