@@ -93,6 +93,12 @@ class LearnerConfig:
     trust_region: float = 25.0
     reference_radius: float = 0.5
     """Candidates farther than this (relative) from the nominal Riccati gain are rejected."""
+    linear_features: bool = True
+    relearn_after_s: float = 10.0
+    """After a freeze, restart with a fresh critic this much later (0: never)."""
+    max_relearns: int = 3
+    """Restarts allowed without an accepted update in between; then the freeze stays."""
+    """Give the LSTD-Q critic linear features too (unbiased under constant disturbances)."""
     p_trust_region: float = 10.0
     """Freeze learning at once when a candidate's P is farther than this (relative,
     Frobenius) from the nominal Riccati P (the critic is diverging)."""
@@ -372,6 +378,9 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         trust_region=ln.get("trust_region", "float", 25.0, lo=0.0, hi=1e6, lo_open=True),
         reference_radius=ln.get("reference_radius", "float", 0.5, lo=0.0, hi=1e6,
                                 lo_open=True),
+        linear_features=ln.get("linear_features", "bool", True),
+        relearn_after_s=ln.get("relearn_after_s", "float", 10.0, lo=0.0, hi=86400.0),
+        max_relearns=ln.get("max_relearns", "int", 3, lo=0, hi=1000),
         p_trust_region=ln.get("p_trust_region", "float", 10.0, lo=0.0, hi=1e9, lo_open=True),
     )
     ln.done()

@@ -13,6 +13,12 @@ diverges: after ``max_consecutive_rejections`` rejections in a row
 (``frozen_reason = "rejections"``), or at once when a candidate's value kernel ``P`` is
 non-finite or leaves the trust region around the nominal Riccati ``P*``
 (``‖P − P*‖_F > p_trust_region · ‖P*‖_F``; ``frozen_reason = "p_diverged"``).
+
+A plant that changed under the learner (a payload dropped, a motor aged) makes old and new
+data disagree, and the critic diverges.  So a freeze is not forever: after
+``relearn_after_s`` the critic is started afresh around the gain in use (the old data are
+forgotten) and learning resumes; after ``max_relearns`` restarts without an accepted update
+in between, the freeze stays.
 """
 
 from __future__ import annotations
@@ -85,6 +91,9 @@ class LearnerCounters:
     frozen_reason: str = ""
     """"rejections" or "p_diverged" once frozen."""
     frozen_at_s: float | None = None
+    relearns: int = 0
+    """Critic restarts after a freeze (reset by an accepted update)."""
+    relearns_total: int = 0
 
 
 class LearnerWorker:
@@ -94,7 +103,8 @@ class LearnerWorker:
                  deadline_s: float, clock: Clock, max_consecutive_rejections: int = 25,
                  inject_delay_s: float = 0.0, on_accepted: Callable[[Learner], None] | None = None,
                  queue_size: int = 4, sleep: Callable[[float], None] = time.sleep,
-                 reference_P: Array | None = None, p_trust_region: float = 10.0) -> None:
+                 reference_P: Array | None = None, p_trust_region: float = 10.0,
+                 relearn_after_s: float | None = 10.0, max_relearns: int = 3) -> None:
         self.learner = learner
         self.Ad, self.Bd, self.limits = Ad, Bd, limits
         self.deadline_s = deadline_s
@@ -105,11 +115,14 @@ class LearnerWorker:
         self._sleep = sleep
         self.reference_P = None if reference_P is None else np.array(reference_P)
         self.p_trust_region = p_trust_region
+        self.relearn_after_s = relearn_after_s
+        self.max_relearns = max_relearns
         self.K = np.array(learner.K)
         self.counters = LearnerCounters()
         self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
         self._out: queue.Queue[StepResult] = queue.Queue()
-        self._decisions: queue.Queue[tuple[Candidate, bool]] = queue.Queue()
+        self._decisions: queue.Queue[tuple[Candidate | None, bool]] = queue.Queue()
+        """``(candidate, accepted)``; ``(None, _)`` asks for a fresh critic."""
         self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
         self.error: BaseException | None = None
 
@@ -155,6 +168,11 @@ class LearnerWorker:
                 c, ok = self._decisions.get_nowait()
             except queue.Empty:
                 return
+            if c is None:
+                reset = getattr(self.learner, "reset", None)
+                if reset is not None:
+                    reset()
+                continue
             if ok:
                 self.learner.accept(c)
                 if self.on_accepted is not None:
@@ -186,6 +204,7 @@ class LearnerWorker:
         Called from the control tick; cheap when nothing finished.
         """
         events: list[GainEvent] = []
+        self._maybe_relearn(now_s)
         while True:
             try:
                 r = self._out.get_nowait()
@@ -197,8 +216,8 @@ class LearnerWorker:
             if late:
                 cn.deadline_misses += 1
             c = r.candidate
-            if c is None:
-                continue
+            if c is None or cn.frozen:
+                continue  # nothing proposed, or finished after a freeze: not applied
             reason: str | None = "late" if late else r.reason
             old = self.K
             if self._p_diverged(c.P):
@@ -209,6 +228,7 @@ class LearnerWorker:
                 self.K = np.array(c.K)
                 cn.accepted += 1
                 cn.consecutive_rejections = 0
+                cn.relearns = 0
             else:
                 cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
                 cn.consecutive_rejections += 1
@@ -230,6 +250,20 @@ class LearnerWorker:
             return False
         return bool(np.linalg.norm(P - ref) > self.p_trust_region * np.linalg.norm(ref))
 
+    def _maybe_relearn(self, now_s: float) -> None:
+        cn = self.counters
+        if not cn.frozen or self.relearn_after_s is None or cn.frozen_at_s is None:
+            return
+        if cn.relearns >= self.max_relearns or not hasattr(self.learner, "reset"):
+            return
+        if now_s - cn.frozen_at_s < self.relearn_after_s:
+            return
+        self._decisions.put((None, False))
+        cn.relearns += 1
+        cn.relearns_total += 1
+        cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
+        cn.consecutive_rejections = 0
+
     def _freeze(self, why: str, now_s: float) -> None:
         cn = self.counters
         if not cn.frozen:
@@ -240,4 +274,4 @@ class LearnerWorker:
         return {"steps": cn.steps, "deadline_misses": cn.deadline_misses,
                 "accepted": cn.accepted, "rejected": dict(cn.rejected),
                 "dropped_samples": cn.dropped_samples, "frozen": cn.frozen,
-                "frozen_reason": cn.frozen_reason}
+                "frozen_reason": cn.frozen_reason, "relearns": cn.relearns_total}

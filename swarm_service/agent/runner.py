@@ -89,7 +89,7 @@ def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
     if lc.kind == "rls":
         return LstdQLearner(pr.Qd, pr.Rd, K0, QPIConfig(
             mu=lc.mu, warmup=lc.warmup_samples, min_samples_per_policy=lc.min_samples_per_policy,
-            window=lc.window_samples))
+            window=lc.window_samples, linear_features=lc.linear_features))
     if lc.kind == "rls-paper":
         P0 = lyapunov_value(Ad, Bd, pr.Qd, pr.Rd, K0)
         return HdpPaperLearner(Ad, Bd, pr.Qd, pr.Rd, K0, P0, mu=lc.mu)
@@ -329,11 +329,17 @@ class Agent:
                 K = np.array(stored.payload["K"], dtype=np.float64).reshape(1, pr.n)
                 if not np.all(np.isfinite(K)):
                     raise ValueError("non-finite")
+                if learner is not None:
+                    learner.K = K
                 if isinstance(learner, LstdQLearner) and stored.payload.get("learner", {}).get(
                         "kind") == learner.kind:
-                    learner.restore(stored.payload["learner"])
-                elif learner is not None:
-                    learner.K = K
+                    try:
+                        learner.restore(stored.payload["learner"])
+                    except (KeyError, ValueError, TypeError) as e:
+                        # an older or different critic: the gain is what matters; the
+                        # critic starts afresh around it
+                        self.progress(f"{me.id}: stored critic not reused ({e}); keeping K")
+                        learner.K = K
                 K0 = K
                 self.resumed_from = f"{stored.source} generation {stored.generation}"
                 self.progress(f"{me.id}: resumed stored gain ({self.resumed_from}): "
@@ -367,7 +373,9 @@ class Agent:
                                              reference_radius=cfg.learner.reference_radius),
                 deadline, self.clock, cfg.learner.max_consecutive_rejections,
                 cfg.learner.inject_delay_ms / 1e3, on_accepted=persist,
-                reference_P=self.P_star, p_trust_region=cfg.learner.p_trust_region)
+                reference_P=self.P_star, p_trust_region=cfg.learner.p_trust_region,
+                relearn_after_s=cfg.learner.relearn_after_s or None,
+                max_relearns=cfg.learner.max_relearns)
 
     # ------------------------------------------------------------------ flight
 
@@ -535,6 +543,11 @@ class Agent:
                     if ev.accepted:
                         self.follower.set_gain(np.array(ev.new_K))
                 snap = self.worker.counters
+                if self._reported_frozen and not snap.frozen:
+                    self._reported_frozen = False
+                    self.log.write("learner_restarted", relearns=snap.relearns_total)
+                    self.progress(f"{me.id}: learning restarted with a fresh critic "
+                                  f"(restart {snap.relearns_total})")
                 if snap.frozen and not self._reported_frozen:
                     self._reported_frozen = True
                     self.log.write("learner_frozen", reason=snap.frozen_reason,
@@ -637,6 +650,7 @@ class Agent:
             "learner_frozen": bool(w.get("frozen", False)),
             "learner_frozen_reason": str(w.get("frozen_reason", "")),
             "link_recoveries": self.link_recoveries,
+            "learner_relearns": int(w.get("relearns", 0)),
             "learner_dropped_samples": int(w.get("dropped_samples", 0)),
             "last_update_age_s": (now - self.last_update_t) if self.last_update_t else -1.0,
             "neighbour_age_s": {k: round(v, 3) for k, v in ages.items()},

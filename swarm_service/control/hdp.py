@@ -135,6 +135,11 @@ class QPIConfig:
     min_change: float = 1e-4
     """Relative gain change below which no candidate is proposed (converged)."""
     gamma: float = 1.0
+    linear_features: bool = False
+    """LSTD-Q only: add the linear features ``z`` to the basis.  Under a constant
+    disturbance (a payload change, a thrust bias) the closed loop settles at ``z_eq != 0``
+    and the relative value ``(z - z_eq)ᵀ H (z - z_eq)`` has linear terms in ``z``; without
+    them the quadratic fit is biased (tests/unit/test_control_learners.py measures it)."""
 
 
 class QPILearner:
@@ -266,7 +271,9 @@ class LstdQLearner:
         self.n = self.Qd.shape[0]
         self.m = self.Rd.shape[0]
         self.nz = self.n + self.m
-        self.nf = n_quad(self.nz) + 1
+        self.nq = n_quad(self.nz)
+        self.nl = self.nz if self.cfg.linear_features else 0
+        self.nf = self.nq + self.nl + 1
         self.K = np.array(K0, dtype=np.float64).reshape(self.m, self.n)
         self.rls = QRRLS(self.nf, self.cfg.mu, self.cfg.delta)
         self.C = np.zeros((self.nf, self.nf))
@@ -276,13 +283,16 @@ class LstdQLearner:
         self.iterations = 0
         self.rho = 0.0
 
+    def _features(self, z: Array, const: float) -> Array:
+        lin = z if self.nl else z[:0]
+        return np.concatenate([quad_basis(z), lin, [const]])
+
     def _succ_features(self, xi_next: Array) -> Array:
-        z_next = np.concatenate([xi_next, -self.K @ xi_next])
-        return np.concatenate([quad_basis(z_next), [0.0]])
+        return self._features(np.concatenate([xi_next, -self.K @ xi_next]), 0.0)
 
     def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None:
         xi, u, xi_next = (np.asarray(a, float).reshape(-1) for a in (xi, u, xi_next))
-        f = np.concatenate([quad_basis(np.concatenate([xi, u])), [1.0]])
+        f = self._features(np.concatenate([xi, u]), 1.0)
         r = float(xi @ self.Qd @ xi + u @ self.Rd @ u)
         self.rls.update(f.tolist(), r)
         fp = self._succ_features(xi_next)
@@ -316,7 +326,7 @@ class LstdQLearner:
         sol = self.solve()
         if sol is None:
             return None
-        theta, self.rho = sol[:-1], float(sol[-1])
+        theta, self.rho = sol[: self.nq], float(sol[-1])
         self.since_policy = 0
         c = improve_policy(theta, self.K, self.n, self.samples, self.cfg.min_change)
         if c is not None:
@@ -331,7 +341,10 @@ class LstdQLearner:
         Xn = np.array([b[1] for b in self.buf])
         Zn = np.hstack([Xn, -(Xn @ self.K.T)])
         iu, ju = np.triu_indices(self.nz)
-        FP = np.hstack([Zn[:, iu] * Zn[:, ju], np.zeros((len(Zn), 1))])  # vectorised kron
+        parts = [Zn[:, iu] * Zn[:, ju]]  # vectorised kron
+        if self.nl:
+            parts.append(Zn)
+        FP = np.hstack([*parts, np.zeros((len(Zn), 1))])
         wts = self.cfg.mu ** np.arange(len(self.buf) - 1, -1, -1)
         self.C = (F * wts[:, None]).T @ FP
 
@@ -345,11 +358,19 @@ class LstdQLearner:
     def reject(self, c: Candidate) -> None:
         """Keep the policy and keep evaluating it."""
 
+    def reset(self) -> None:
+        """Forget every sample (the plant changed): a fresh critic around the current gain."""
+        self.rls = QRRLS(self.nf, self.cfg.mu, self.cfg.delta)
+        self.C = np.zeros((self.nf, self.nf))
+        self.buf.clear()
+        self.samples = 0
+        self.since_policy = 0
+
     def value_matrix(self) -> Array | None:
         sol = self.solve()
         if sol is None:
             return None
-        H = P_of_theta(sol[:-1], self.nz)
+        H = P_of_theta(sol[: self.nq], self.nz)
         T = np.vstack([np.eye(self.n), -self.K])
         return sym(T.T @ H @ T)
 

@@ -437,3 +437,68 @@ def test_a_non_finite_critic_freezes_and_consecutive_rejections_freeze_with_thei
         ev = _drain(w, 3)
     assert [e.reason for e in ev] == ["not_pd"] * 3
     assert w.counters.frozen and w.counters.frozen_reason == "rejections"
+
+
+class _ResettableLearner(_ScriptedLearner):
+    def __init__(self, K0, script):
+        super().__init__(K0, script)
+        self.resets = 0
+
+    def reset(self):
+        self.resets += 1
+
+
+def test_a_frozen_learner_restarts_with_a_fresh_critic_a_bounded_number_of_times():
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+    K0 = initial_gain(pr, discrete=True)
+    far = _fake_candidate(nominal.K, nominal.P * 50.0)
+    learner = _ResettableLearner(K0, [far, far, _fake_candidate(nominal.K, nominal.P), far,
+                                      far, far])
+    w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 1.0, time.monotonic,
+                      reference_P=nominal.P, relearn_after_s=10.0, max_relearns=1,
+                      queue_size=10)
+
+    def one(now):
+        w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+        deadline = time.monotonic() + 5
+        n = w.counters.steps
+        ev = []
+        while w.counters.steps == n and time.monotonic() < deadline:
+            ev += w.poll(now)
+            time.sleep(0.002)
+        return ev
+
+    with w:
+        assert one(0.0)[0].reason == "trust_region" and w.counters.frozen
+        w.poll(9.9)
+        assert w.counters.frozen  # not yet
+        w.poll(10.0)
+        assert not w.counters.frozen and w.counters.relearns_total == 1
+        assert one(10.1)[0].reason == "trust_region" and w.counters.frozen
+        w.poll(30.0)
+        assert w.counters.frozen  # max_relearns=1 without an accepted update in between
+        assert learner.resets == 1
+    assert w.snapshot()["relearns"] == 1
+    np.testing.assert_array_equal(w.K, K0)  # the flown gain never moved
+
+
+def test_an_accepted_update_renews_the_relearn_allowance():
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+    K0 = initial_gain(pr, discrete=True)
+    far = _fake_candidate(nominal.K, nominal.P * 50.0)
+    good = _fake_candidate(nominal.K, nominal.P)
+    learner = _ResettableLearner(K0, [far, good, far])
+    w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 1.0, time.monotonic,
+                      reference_P=nominal.P, relearn_after_s=1.0, max_relearns=1,
+                      queue_size=10)
+    with w:
+        for now in (0.0, 2.0, 3.0):
+            w.poll(now)
+            w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+            _drain(w, w.counters.steps + 1)
+        w.poll(5.0)
+    assert learner.resets == 2 and w.counters.accepted == 1 and not w.counters.frozen

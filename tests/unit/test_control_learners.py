@@ -250,3 +250,38 @@ def test_lstd_learner_is_consistent_under_process_noise_where_the_residual_form_
     e_resid = rel_err(resid.value_matrix(), PK)
     assert e_lstd < 0.1
     assert e_resid > 3 * e_lstd
+
+
+@pytest.mark.slow
+def test_linear_features_keep_the_lstd_critic_unbiased_under_a_constant_disturbance():
+    """A constant disturbance moves the closed loop's equilibrium off zero; the relative
+    value then has linear terms.  With them in the basis the LSTD-Q learner still finds the
+    Riccati gain; without them it is biased (measured 1 % against 48 %)."""
+    from swarm_service.agent.runner import initial_gain
+    from swarm_service.control.hdp import LstdQLearner, QPIConfig
+    from swarm_service.control.models import altitude_lagged
+
+    pr = altitude_lagged(0.05, q_accel=0.5)
+    Ad, Bd = pr.discrete
+    K_star = dare(Ad, Bd, pr.Qd, pr.Rd).K
+    errs = {}
+    for lin in (False, True):
+        rng = np.random.default_rng(1)
+        lr = LstdQLearner(pr.Qd, pr.Rd, initial_gain(pr), QPIConfig(
+            mu=0.998, warmup=100, min_samples_per_policy=40, window=1000,
+            linear_features=lin))
+        x = np.zeros(pr.n)
+        d = np.zeros(pr.n)
+        d[1] = 0.05
+        for k in range(3000):
+            u = -lr.K @ x + 0.2 * np.sin(0.3 * k) * np.sin(0.011 * k * k % 7) \
+                + 0.05 * rng.normal(size=1)
+            xn = Ad @ x + Bd @ u + d + 1e-4 * rng.normal(size=pr.n)
+            c = lr.observe(x, u, xn)
+            if c is not None and np.all(np.linalg.eigvalsh(c.P) > 0) and \
+                    np.max(np.abs(np.linalg.eigvals(Ad - Bd @ c.K))) < 1:
+                lr.accept(c)
+            x = xn
+        errs[lin] = float(np.linalg.norm(lr.K - K_star) / np.linalg.norm(K_star))
+    assert errs[True] < 0.05
+    assert errs[False] > 0.2
