@@ -43,9 +43,9 @@ from swarm_service.mavlink.setpoints import (
     velocity_target,
 )
 from swarm_service.mavlink.signing import (
+    OutgoingTimestamps,
     SignatureVerifier,
     SigningConfig,
-    initial_outgoing_timestamp,
     wall_clock_timestamp,
 )
 from swarm_service.mavlink.telemetry import (
@@ -121,6 +121,14 @@ class VehicleLink:
 
     ``clock`` is monotonic seconds; ``sleep`` is only used while no transport is open
     (retrying a TCP connect); otherwise waits are ``select`` on the transport.
+
+    With ``signing`` every outgoing frame is signed (MAVLink 2, ``signing.link_id``) with a
+    timestamp from :class:`~swarm_service.mavlink.signing.OutgoingTimestamps` (persisted in
+    ``signing.timestamp_store``), and every incoming frame goes through our
+    :class:`~swarm_service.mavlink.signing.SignatureVerifier` (signature first, then the
+    per-stream timestamp) before it is decoded; unsigned, badly signed, replayed and stale
+    frames are dropped and counted (``counters()["sig_*"]``).  ``wall_timestamp`` is the
+    signing clock (injectable: a companion computer without an RTC boots with a wrong one).
     """
 
     def __init__(
@@ -166,13 +174,16 @@ class VehicleLink:
             )
             accept = self.verifier
         self._decoder = FrameDecoder(accept)
-        # Encoder only (never decodes): pymavlink signs outgoing frames correctly.
+        # Encoder only (never decodes): pymavlink signs outgoing frames correctly; we set the
+        # timestamp of every frame ourselves (see _send).
         self._enc = dialect.MAVLink(None, srcSystem=sysid, srcComponent=own_component)
+        self._out_ts: OutgoingTimestamps | None = None
         if signing is not None:
+            self._out_ts = OutgoingTimestamps(signing.timestamp_store, wall_timestamp)
             self._enc.signing.secret_key = signing.key.secret
             self._enc.signing.link_id = signing.link_id
             self._enc.signing.sign_outgoing = True
-            self._enc.signing.timestamp = initial_outgoing_timestamp(signing, wall_timestamp())
+            self._enc.signing.timestamp = self._out_ts.last + 1
 
         self.last_heartbeat: Heartbeat | None = None
         self.last_position: LocalPosition | None = None
@@ -208,8 +219,8 @@ class VehicleLink:
         if self._closed:
             return
         self._closed = True
-        if self._signing is not None and self._signing.timestamp_store is not None:
-            self._signing.timestamp_store.save(int(self._enc.signing.timestamp))
+        if self._out_ts is not None:
+            self._out_ts.close()
         if self._transport is not None:
             self._transport.close()
             self._transport = None
@@ -371,11 +382,14 @@ class VehicleLink:
         if self.verifier is not None:
             v = self.verifier.counters
             out.update(
+                sig_accepted=v.accepted,
                 sig_unsigned=v.unsigned,
                 sig_bad=v.bad_signature,
                 sig_replayed=v.replayed,
                 sig_stale_new_stream=v.stale_new_stream,
             )
+        if self._out_ts is not None:
+            out.update(sig_ts_saves=self._out_ts.saves, sig_ts_save_errors=self._out_ts.save_errors)
         return out
 
     # -- identity -------------------------------------------------------------------------
@@ -436,6 +450,12 @@ class VehicleLink:
         if self._transport is None:
             self.tx_dropped += 1
             return False
+        if self._out_ts is not None:
+            # strictly above the last frame, the wall clock (an idle link must not fall more
+            # than a minute behind, or a restarted peer rejects it as a stale new stream) and
+            # the newest correctly signed timestamp received (MAVLink signing spec)
+            floor = self.verifier.timestamp if self.verifier is not None else 0
+            self._enc.signing.timestamp = self._out_ts.next(floor)
         data = msg.pack(self._enc)
         self._enc.seq = (self._enc.seq + 1) % 256
         ok = self._transport.write(data)

@@ -218,3 +218,64 @@ def initial_outgoing_timestamp(config: SigningConfig, now_timestamp: int) -> int
     """First outgoing timestamp: after both the wall clock and the last persisted value."""
     stored = config.timestamp_store.load() if config.timestamp_store is not None else 0
     return max(now_timestamp, stored + 1)
+
+
+#: How far ahead of the timestamp in use the store is written (30 s of signing time, the
+#: period ArduPilot saves its own timestamp at).  See :class:`OutgoingTimestamps`.
+RESERVE_AHEAD = 30 * TIMESTAMP_UNITS_PER_S
+
+
+class OutgoingTimestamps:
+    """Timestamps for our signed frames: strictly increasing, never behind the wall clock,
+    and never reused after a restart, even one after a crash on a machine without an RTC.
+
+    The store holds a *reservation*: a value above every timestamp sent so far.  Whenever
+    the next timestamp would reach it, a new reservation ``ts + RESERVE_AHEAD`` is written
+    first (so at most once per 30 s of signing time: the spec asks for at least once a
+    minute).  A restart starts at ``max(wall clock, stored + 1)``; after a clean
+    :meth:`close` the stored value is exactly the last timestamp used.  A failed write is
+    counted in ``save_errors`` and never stops the link (the controller keeps flying); the
+    next frame tries again.
+    """
+
+    def __init__(
+        self,
+        store: TimestampStore | None,
+        now_timestamp: Callable[[], int] = wall_clock_timestamp,
+        reserve_ahead: int = RESERVE_AHEAD,
+    ) -> None:
+        self._store = store
+        self._now = now_timestamp
+        self._reserve_ahead = reserve_ahead
+        stored = store.load() if store is not None else 0  # a corrupt file raises here
+        self._reserved = stored
+        self.last = max(now_timestamp(), stored + 1) - 1
+        """The last timestamp handed out (or the start point minus one)."""
+        self.save_errors = 0
+        self.saves = 0
+
+    def next(self, floor: int = 0) -> int:
+        """The timestamp for the next frame: above the last one, the wall clock and
+        ``floor`` (the highest correctly signed timestamp received, per the spec)."""
+        ts = max(self.last + 1, self._now(), floor)
+        if ts > _MAX_TIMESTAMP:
+            raise SigningError("signing timestamp exhausted (2^48 units)")
+        if self._store is not None and ts >= self._reserved:
+            self._save(min(ts + self._reserve_ahead, _MAX_TIMESTAMP))
+        self.last = ts
+        return ts
+
+    def _save(self, value: int) -> None:
+        assert self._store is not None
+        try:
+            self._store.save(value)
+        except (OSError, SigningError):
+            self.save_errors += 1
+            return
+        self._reserved = value
+        self.saves += 1
+
+    def close(self) -> None:
+        """Persist exactly the last timestamp used (a clean stop needs no reservation)."""
+        if self._store is not None:
+            self._save(self.last)

@@ -11,6 +11,8 @@ from swarm_service.mavlink.errors import SigningError
 from swarm_service.mavlink.framing import FrameScanner, RawFrame
 from swarm_service.mavlink.signing import (
     NEW_STREAM_MAX_AGE,
+    RESERVE_AHEAD,
+    OutgoingTimestamps,
     SignatureVerifier,
     SigningKey,
     TimestampStore,
@@ -131,3 +133,52 @@ def test_timestamp_store_round_trips_atomically_and_rejects_corruption(tmp_path:
         store.load()
     with pytest.raises(SigningError):
         store.save(-1)
+
+
+def test_outgoing_timestamps_increase_follow_the_wall_clock_and_the_floor(tmp_path: Path) -> None:
+    wall = [NOW]
+    out = OutgoingTimestamps(None, lambda: wall[0])
+    a, b = out.next(), out.next()
+    assert (a, b) == (NOW, NOW + 1)  # same wall clock: still strictly increasing
+    wall[0] += 500
+    assert out.next() == NOW + 500  # an idle link catches up with the wall clock
+    assert out.next(floor=NOW + 10**6) == NOW + 10**6  # newest genuine incoming timestamp
+    wall[0] -= 10**6  # the clock steps back: timestamps do not
+    assert out.next() == NOW + 10**6 + 1
+
+
+def test_store_holds_a_reservation_above_every_timestamp_sent_so_a_crash_reuses_none(
+    tmp_path: Path,
+) -> None:
+    store = TimestampStore(tmp_path / "sigts")
+    wall = [NOW]
+    out = OutgoingTimestamps(store, lambda: wall[0])
+    sent = [out.next() for _ in range(100)]
+    assert store.load() == NOW + RESERVE_AHEAD and out.saves == 1  # one write, not 100
+    wall[0] += RESERVE_AHEAD  # 30 s later the reservation is renewed before it is reached
+    sent.append(out.next())
+    assert out.saves == 2 and store.load() > max(sent)
+    # crash (no close), reboot with the clock an hour behind: continues above everything
+    rebooted = OutgoingTimestamps(store, lambda: NOW - 3600 * 100_000)
+    assert rebooted.next() > max(sent)
+
+
+def test_clean_close_stores_the_last_timestamp_and_restart_continues_just_above(
+    tmp_path: Path,
+) -> None:
+    store = TimestampStore(tmp_path / "sigts")
+    out = OutgoingTimestamps(store, lambda: NOW)
+    last = [out.next() for _ in range(3)][-1]
+    out.close()
+    assert store.load() == last
+    assert OutgoingTimestamps(store, lambda: NOW - 10**6).next() == last + 1
+
+
+def test_failed_timestamp_writes_are_counted_and_do_not_stop_the_link(tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    state.mkdir()
+    out = OutgoingTimestamps(TimestampStore(state / "sigts"), lambda: NOW)
+    state.rmdir()
+    state.write_text("x")  # the state directory is gone (replaced by a file): writes fail
+    assert out.next() == NOW and out.next() == NOW + 1
+    assert out.save_errors == 2 and out.saves == 0
