@@ -126,6 +126,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="[I:]NAME=V",
         help="set a parameter at start (repeatable), e.g. SIM_LOSS_PCT=5 or 1:SIM_BIAS_Z=0.3",
     )
+    p.add_argument(
+        "--signing-key-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing: accept only frames signed with the key in FILE (32 raw bytes "
+        "or 64 hex digits, chmod 600) and sign everything sent; counts shown on stop",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no start-up banner")
     return p
 
@@ -144,7 +152,19 @@ def config_from_args(a: argparse.Namespace) -> ServerConfig:
         ready_delay_s=a.ready_delay,
         physics_hz=a.physics_hz,
         param_overrides=tuple(a.param),
+        signing_key_file=a.signing_key_file,
     )
+
+
+def signing_summary(stats: list[dict[str, int]]) -> list[str]:
+    """One line per instance: what signing accepted and rejected (never the key)."""
+    return [
+        f"sitl-mock: I{i} signing: accepted {d['accepted']}, rejected unsigned {d['unsigned']}"
+        f", bad signature {d['bad_signature']}, replayed {d['replayed']}"
+        f", stale new stream {d['stale_new_stream']}; SETUP_SIGNING ignored "
+        f"{d['setup_signing_ignored']}; signed sent {d['signed_tx']}"
+        for i, d in enumerate(stats)
+    ]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -169,8 +189,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"I{i}: tcp:{cfg.bind}:{cfg.base_port + 10 * i} sysid {v.vehicle.sysid}"
                 for i, v in enumerate(server.instances)
             )
+            signing = ", MAVLink 2 signing on" if cfg.signing_key_file is not None else ""
             print(
-                f"sitl-mock: {cfg.instances} vehicle(s) at speedup {cfg.speedup}: {ports}",
+                f"sitl-mock: {cfg.instances} vehicle(s) at speedup {cfg.speedup}{signing}: {ports}",
                 flush=True,
             )
         server.run(lambda: stop["flag"])
@@ -179,6 +200,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if not args.quiet:
+        for line in signing_summary(server.signing_stats() or []):
+            print(line, flush=True)
         print("sitl-mock: stopped", flush=True)
     return 0
 

@@ -13,7 +13,9 @@ Wire behaviour follows ArduPilot's GCS_MAVLINK:
   group's current rate, else off); HEARTBEAT is always 1 Hz unless its interval is set;
 * messages addressed to another system (target_system not 0 or ours) or to a component other
   than 0 or 1 are not acted on;
-* every COMMAND_LONG/COMMAND_INT gets one COMMAND_ACK; SET_MODE is acked with command id 11.
+* every COMMAND_LONG/COMMAND_INT gets one COMMAND_ACK; SET_MODE is acked with command id 11;
+* with signing (:mod:`sitl_mock.signing`) only correctly signed frames are acted on, every
+  frame sent is MAVLink 2 and signed; SETUP_SIGNING is counted and never acted on.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pymavlink.dialects.v10 import ardupilotmega as apm1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from sitl_mock.params import PARAM_BY_NAME, PARAM_DEFS, PARAM_INDEX, ParamError
+from sitl_mock.signing import VehicleSigning
 from sitl_mock.vehicle import Frame, Result, Severity, TargetOutcome, Vehicle
 
 COMPONENT_ID = 1
@@ -100,6 +103,8 @@ class LinkStats:
     tx_skipped_v1: int = 0
     parser_resets: int = 0
     handler_errors: int = 0
+    rx_rejected_signing: int = 0
+    rx_setup_signing: int = 0
 
 
 def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
@@ -124,8 +129,12 @@ def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
 class Link:
     """One MAVLink peer of a vehicle (a TCP client or the UDP output)."""
 
-    def __init__(self, name: str, write: Callable[[bytes], None], sysid: int) -> None:
+    def __init__(
+        self, name: str, write: Callable[[bytes], None], sysid: int, link_id: int = 0
+    ) -> None:
         self.name = name
+        self.link_id = link_id
+        """Signing link id of what we send (ArduPilot uses the channel number)."""
         self._write = write
         self.mav = apm.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
@@ -158,8 +167,18 @@ class Link:
 class VehicleEndpoint:
     """Everything a MAVLink client can see of one vehicle."""
 
-    def __init__(self, vehicle: Vehicle, instance: int, seed: int, udp_out: bool = False) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        instance: int,
+        seed: int,
+        udp_out: bool = False,
+        signing: VehicleSigning | None = None,
+    ) -> None:
         self.vehicle = vehicle
+        self.signing = signing
+        self.setup_signing_ignored = 0
+        """SETUP_SIGNING frames received (never acted on, never logged, never forwarded)."""
         self.instance = instance
         self.links: list[Link] = []
         self.boot_sysid = vehicle.sysid
@@ -196,8 +215,10 @@ class VehicleEndpoint:
     def now_s(self) -> float:
         return self.vehicle.time_s
 
-    def add_link(self, name: str, write: Callable[[bytes], None]) -> Link:
-        link = Link(name, write, self.sysid)
+    def add_link(self, name: str, write: Callable[[bytes], None], link_id: int = 0) -> Link:
+        link = Link(name, write, self.sysid, link_id)
+        if self.signing is not None:
+            link.v2 = True  # a signed link speaks MAVLink 2 from the first frame
         self.links.append(link)
         return link
 
@@ -238,8 +259,17 @@ class VehicleEndpoint:
         if mtype.startswith("UNKNOWN"):
             link.stats.rx_unknown += 1
             return
+        if mtype == "SETUP_SIGNING":
+            # Accepted only over a secure channel (MAVLink spec) and we have none: counted,
+            # never acted on, never forwarded; its key bytes go nowhere.
+            link.stats.rx_setup_signing += 1
+            self.setup_signing_ignored += 1
+            return
         if self._lost():
             link.stats.rx_lost += 1
+            return
+        if self.signing is not None and not self.signing.check(bytes(msg.get_msgbuf())):
+            link.stats.rx_rejected_signing += 1
             return
         link.stats.rx_msgs += 1
         if not link.v2 and msg.get_msgbuf()[0] == apm.PROTOCOL_MARKER_V2:
@@ -284,6 +314,8 @@ class VehicleEndpoint:
         if buf is None:
             link.stats.tx_skipped_v1 += 1
             return
+        if self.signing is not None:
+            buf = self.signing.sign(buf, msg.crc_extra, link.link_id)
         link.mav.seq = (link.mav.seq + 1) % 256
         link.stats.tx_msgs += 1
         p = self.vehicle.params

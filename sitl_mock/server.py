@@ -24,6 +24,7 @@ from pathlib import Path
 
 from sitl_mock.endpoint import Link, VehicleEndpoint
 from sitl_mock.params import ParamError, ParamStore
+from sitl_mock.signing import SigningSetupError, VehicleSigning, load_key_file
 from sitl_mock.vehicle import Home, Vehicle
 
 MAX_TCP_OUTBUF = 1 << 20
@@ -62,6 +63,8 @@ class ServerConfig:
     physics_hz: float = 200.0
     param_overrides: tuple[tuple[int | None, str, float], ...] = ()
     """(instance or None for all, name, value) applied after loading saved parameters."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key file for every instance (the key itself is never held here)."""
 
     def validate(self) -> None:
         if not 1 <= self.instances <= 255:
@@ -176,14 +179,15 @@ class Server:
                 s.listen(5)
                 s.setblocking(False)
             stores = [self._make_store(i) for i in range(cfg.instances)]
-        except (OSError, ParamError):
+            signings = self._make_signing()
+        except (OSError, ParamError, ConfigError):
             for s in listens:
                 s.close()
             raise
         boot_unix_us = int(time.time() * 1e6)
         for i, (s, store) in enumerate(zip(listens, stores, strict=True)):
             vehicle = Vehicle(store, home=cfg.home, seed=cfg.seed, instance=i)
-            ep = VehicleEndpoint(vehicle, i, cfg.seed)
+            ep = VehicleEndpoint(vehicle, i, cfg.seed, signing=signings[i])
             ep.boot_unix_us = boot_unix_us
             inst = _Instance(i, ep, s)
             self.sel.register(s, selectors.EVENT_READ, ("listen", inst))
@@ -193,7 +197,9 @@ class Server:
                 u.setblocking(False)
                 u.connect((host, port + 10 * i))
                 inst.udp = u
-                inst.udp_link = ep.add_link(f"udp:{host}:{port + 10 * i}", self._udp_writer(u))
+                inst.udp_link = ep.add_link(
+                    f"udp:{host}:{port + 10 * i}", self._udp_writer(u), link_id=1
+                )
                 self.sel.register(u, selectors.EVENT_READ, ("udp", inst))
             self.instances.append(inst)
         self._open = True
@@ -212,7 +218,40 @@ class Server:
                         self.sel.unregister(s)
                     s.close()
             inst.vehicle.params.save()
+            if inst.endpoint.signing is not None:
+                inst.endpoint.signing.save()
         self.sel.close()
+
+    def _make_signing(self) -> list[VehicleSigning | None]:
+        cfg = self.cfg
+        if cfg.signing_key_file is None:
+            return [None] * cfg.instances
+        try:
+            key = load_key_file(cfg.signing_key_file)
+            return [
+                VehicleSigning(
+                    key,
+                    timestamp_path=None
+                    if cfg.state_dir is None
+                    else cfg.state_dir / f"instance{i}" / "signing_timestamp",
+                )
+                for i in range(cfg.instances)
+            ]
+        except SigningSetupError as e:
+            raise ConfigError(str(e)) from None
+
+    def signing_stats(self) -> list[dict[str, int]] | None:
+        """Per instance: signing counters plus SETUP_SIGNING frames ignored (None: off)."""
+        if self.cfg.signing_key_file is None:
+            return None
+        out = []
+        for inst in self.instances:
+            ep = inst.endpoint
+            assert ep.signing is not None
+            d = ep.signing.stats.as_dict()
+            d["setup_signing_ignored"] = ep.setup_signing_ignored
+            out.append(d)
+        return out
 
     # ------------------------------------------------------------------ I/O
     def _udp_writer(self, u: socket.socket) -> Callable[[bytes], None]:
@@ -355,6 +394,9 @@ class Server:
             self.poll_io(min(wait, 0.05))
 
     def save_dirty(self) -> None:
+        now = self.clock()
         for inst in self.instances:
             if inst.vehicle.params.dirty:
                 inst.vehicle.params.save()
+            if inst.endpoint.signing is not None:
+                inst.endpoint.signing.save_if_due(now)
