@@ -43,6 +43,8 @@ class AgentConfig:
     hold_north_m: float | None = None
     """Horizontal hold point (local NED north); default: where the drone is at take-off."""
     hold_east_m: float | None = None
+    signing_key_file: str | None = None
+    """MAVLink 2 signing key of this vehicle (overrides ``[mavlink] signing_key_file``)."""
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,22 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class MavlinkConfig:
+    """``[mavlink]``: MAVLink 2 signing (off unless a key file is given).
+
+    The key file holds 32 raw bytes or 64 hex digits and must not be readable by group or
+    others; the key is never on the command line and never logged.  The outgoing signing
+    timestamp persists in ``<state_dir>/<agent id>/signing_timestamp``.
+    """
+
+    signing_key_file: str | None = None
+    signing_link_id: int = 0
+    """Link id in our signatures (0..255); a stream is (link id, sysid, compid)."""
+    require_signed_telemetry: bool = True
+    """Drop every unsigned frame from the autopilot (false only for debugging a setup)."""
+
+
+@dataclass(frozen=True)
 class TimingConfig:
     period_s: float = 0.05
     ready_timeout_s: float = 120.0
@@ -195,6 +213,7 @@ class SwarmConfig:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     problem: str = "altitude"
     Q_diag: tuple[float, ...] = (0.5, 5.0, 40.0, 20.0)
     R_diag: tuple[float, ...] = (1.0,)
@@ -428,6 +447,14 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     z.done()
     _check_zenoh(zen)
 
+    mv = top.section("mavlink")
+    mav = MavlinkConfig(
+        signing_key_file=mv.get("signing_key_file", "str", None),
+        signing_link_id=mv.get("signing_link_id", "int", 0, lo=0, hi=255),
+        require_signed_telemetry=mv.get("require_signed_telemetry", "bool", True),
+    )
+    mv.done()
+
     raw_agents = data.get("agents")
     top.used.add("agents")
     if not isinstance(raw_agents, list) or not raw_agents:
@@ -448,6 +475,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
             zenoh_connect=sa.get("zenoh_connect", "str_list", ()),
             hold_north_m=hn,
             hold_east_m=he,
+            signing_key_file=sa.get("signing_key_file", "str", None),
         ))
         sa.done()
     ids = [a.id for a in agents]
@@ -518,7 +546,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     top.done()
     return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
                        leader_profile=profile, learner=learner, estimator=estimator,
-                       limits=limits, zenoh=zen,
+                       limits=limits, zenoh=zen, mavlink=mav,
                        timing=timing, failsafe=failsafe, problem=problem, Q_diag=Q, R_diag=R,
                        Q_accel=Q_accel,
                        state_dir=state_dir, source=source)

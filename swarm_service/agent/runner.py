@@ -98,6 +98,22 @@ def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
     return None
 
 
+def signing_config(cfg: SwarmConfig, me: AgentConfig, state_dir: Path) -> Any:
+    """The MAVLink signing set-up of agent ``me`` (a ``SigningConfig``), or None when no key
+    file is configured.  Raises ``SigningError`` naming the file when the key is unusable
+    (unreadable, wrong size, readable by group/others) or the timestamp file is corrupt."""
+    from swarm_service.mavlink.signing import SigningConfig, TimestampStore, load_key
+
+    path = me.signing_key_file or cfg.mavlink.signing_key_file
+    if path is None:
+        return None
+    store = TimestampStore(state_dir / "signing_timestamp")
+    store.load()  # a corrupt file is an error at start, not in flight
+    return SigningConfig(load_key(path), link_id=cfg.mavlink.signing_link_id,
+                         timestamp_store=store,
+                         require_signed_telemetry=cfg.mavlink.require_signed_telemetry)
+
+
 @dataclass
 class AgentOptions:
     """Per-process options (CLI flags over the config file)."""
@@ -235,8 +251,14 @@ class Agent:
             self.progress(f"{me.id}: zenoh session open, liveliness token declared")
             accel = AccelLimits(max(lim.horizontal_accel_mps2, 0.01), lim.accel_up_mps2,
                                 lim.accel_down_mps2)
+            signing = signing_config(cfg, me, self.state_dir)
+            if signing is not None:  # the file name only: the key is never logged
+                key_file = me.signing_key_file or cfg.mavlink.signing_key_file
+                self.progress(f"{me.id}: MAVLink 2 signing on (key file {key_file}, link id "
+                              f"{signing.link_id})")
+                self.log.write("signing", key_file=key_file, link_id=signing.link_id)
             with VehicleLink(me.mavlink, sysid=me.sysid, clock=self.clock,
-                             accel_limits=accel) as link:
+                             accel_limits=accel, signing=signing) as link:
                 self.progress(f"{me.id}: connecting to {me.mavlink}")
                 link.connect(cfg.timing.connect_timeout_s)
                 hb = link.wait_heartbeat(me.sysid, cfg.timing.connect_timeout_s)
@@ -647,6 +669,13 @@ class Agent:
             "implausible_leader_states": self.implausible_leader_states,
             "zenoh_alive": sorted(self._bus.alive()),
         }
+        lc = link.counters()
+        d["mavlink_signing"] = "sig_accepted" in lc
+        if d["mavlink_signing"]:
+            d["sig_rejected"] = {"unsigned": lc["sig_unsigned"], "bad": lc["sig_bad"],
+                                 "replayed": lc["sig_replayed"],
+                                 "stale": lc["sig_stale_new_stream"]}
+            d["sig_ts_save_errors"] = lc["sig_ts_save_errors"]
         if K is not None:
             d["K"] = K.ravel().tolist()
             d["gain_rel_err"] = float(np.linalg.norm(K - self.K_star)

@@ -40,6 +40,12 @@ def key_file(tmp_path: Path, key: bytes = KEY, mode: int = 0o600, name: str = "k
     return p
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def now_ts() -> int:
     return timestamp_from_unix(time.time())
 
@@ -291,9 +297,7 @@ def test_cli_signed_agent_link_flies_rejections_are_counted_and_the_key_is_never
 ) -> None:
     from swarm_service.mavlink.link import VehicleLink
     from swarm_service.mavlink.signing import SigningConfig, TimestampStore, load_key
-    from tests.mock.conftest import free_port_block
-
-    port = free_port_block()
+    port = free_port()
     shared = key_file(tmp_path, mode=0o644, name="shared")
     bad = mock_process("--signing-key-file", str(shared), "--base-port", str(port))
     assert bad.proc.wait(15) == 2
