@@ -315,6 +315,7 @@ class Agent:
                         self._fly(link, bus)
                 finally:
                     self._land(link)
+                    self.log.write("link_counters", **link.counters())
         self.log.write("stop", reason=self.health.land_reason)
         self.log.close()
         return 0

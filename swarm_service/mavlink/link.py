@@ -435,10 +435,25 @@ class VehicleLink:
             if remaining <= 0:
                 raise LinkTimeout(
                     f"{self.endpoint}: no autopilot HEARTBEAT within {timeout_s:.1f} s"
+                    + self._signing_hint()
                 )
             if self._transport is None:
                 raise LinkClosed(f"{self.endpoint}: not connected")
             self._transport.wait_readable(min(remaining, _WAIT_SLICE_S))
+
+    def _signing_hint(self) -> str:
+        """Why nothing got through, when signing dropped frames (for timeout messages)."""
+        if self.verifier is None:
+            return ""
+        v = self.verifier.counters
+        dropped = v.unsigned + v.bad_signature + v.replayed + v.stale_new_stream
+        if dropped == 0:
+            return ""
+        return (
+            f"; signing dropped {dropped} frames (unsigned {v.unsigned}, bad signature "
+            f"{v.bad_signature}, replayed {v.replayed}, stale {v.stale_new_stream}): is "
+            "signing set up on the autopilot with the same key?"
+        )
 
     # -- sending --------------------------------------------------------------------------
 

@@ -113,7 +113,7 @@ def test_link_drops_unsigned_telemetry(tmp_path: Path) -> None:
 
 def test_link_and_mock_with_different_keys_reject_each_other(tmp_path: Path) -> None:
     with mock(tmp_path, OTHER) as srv, _link(srv, SigningConfig(SigningKey(KEY))) as link:
-        with pytest.raises(LinkTimeout):
+        with pytest.raises(LinkTimeout, match=r"bad signature [1-9].*same key"):
             link.wait_heartbeat(1, 1.5)
         assert link.counters()["sig_bad"] > 0 and link.counters()["frames_ok"] == 0
         assert not _probe(link)
