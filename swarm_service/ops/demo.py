@@ -21,12 +21,15 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from swarm_service.agent.runlog import _clean, read_records
 from swarm_service.errors import ConfigError
 from swarm_service.ops.report import merge_events, render, summarise, write_plots
 from swarm_service.ops.supervisor import Supervisor, agent_argv, mock_argv
+
+if TYPE_CHECKING:
+    from swarm_service.config import SwarmConfig
 
 
 def _bindable(port: int) -> bool:
@@ -223,6 +226,18 @@ def _last_t(run_dir: Path, aid: str) -> float | None:
     return float(tel[-1]["t_s"]) if tel else None
 
 
+def mock_signing_args(cfg: SwarmConfig) -> list[str]:
+    """``sitl-mock`` arguments giving it the swarm's MAVLink signing key file (one key for
+    every vehicle it serves); ``[]`` when signing is off."""
+    files = {a.signing_key_file or cfg.mavlink.signing_key_file for a in cfg.agents}
+    if files == {None}:
+        return []
+    if len(files) > 1:
+        raise ConfigError("--with-mock: sitl-mock signs with one key for all its vehicles, but "
+                          "the agents use different signing_key_file values (or some none)")
+    return ["--signing-key-file", str(files.pop())]
+
+
 def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
                extra_agent_args: list[str]) -> int:
     """``swarm launch``: supervise the config's agents until SIGINT/SIGTERM."""
@@ -254,7 +269,8 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
                         raise ConfigError("--with-mock: agents' ports must be BASE+10*i and their "
                                           "sysids consecutive, like sitl-mock serves them")
                 sup.add("sitl-mock", mock_argv(len(ports), base, sys0,
-                                               state_dir=run_dir / "mock-state"),
+                                               state_dir=run_dir / "mock-state",
+                                               extra=mock_signing_args(cfg)),
                         run_dir / "mock.log", kind="mock")
             for a in cfg.agents:
                 sup.add(a.id, agent_argv(config_path, a.id, run_dir / "agents" / f"{a.id}.jsonl",
