@@ -128,3 +128,33 @@ def test_mavproxy_fetches_params_sets_guided_arms_and_takes_off_to_2m(
     mp.expect(r"Mode LAND", 15)
     mp.expect(r"DISARMED", 30)
     assert vehicle.state.on_ground
+
+
+def test_mavproxy_signing_key_passphrase_matches_a_sha256_key_file(
+    server: Callable[..., Any], mavproxy: Callable[[int], MavProxy], tmp_path: Path
+) -> None:
+    """MAVProxy's ``signing key PASSPHRASE`` uses SHA-256(passphrase) as the key, so a key
+    file holding that digest (``printf %s PASSPHRASE | sha256sum``) lets it fly the signed
+    mock; before the command its (unsigned) commands are refused."""
+    import hashlib
+
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(hashlib.sha256(b"correct-horse-battery").hexdigest() + "\n")
+    key_file.chmod(0o600)
+    srv = server(speedup=2.0, ready_delay_s=1.0, signing_key_file=key_file)
+    vehicle = srv.instances[0].vehicle
+    mp = mavproxy(srv.cfg.base_port)
+    mp.expect(r"online system 1", 30)  # signed heartbeats are readable without the key
+    mp.send("mode GUIDED")
+    time.sleep(2.0)
+    assert vehicle.mode != 4
+    st = (srv.signing_stats() or [{}])[0]
+    assert st["unsigned"] > 0 and st["accepted"] == 0
+    mp.send("signing key correct-horse-battery")  # one word: MAVProxy uses args[0]
+    mp.expect(r"Setup signing key", 10)
+    mp.send("mode GUIDED")
+    mp.expect(r"Mode GUIDED", 15)
+    mp.send("arm throttle")
+    mp.expect(r"ARMED", 15)
+    st = (srv.signing_stats() or [{}])[0]
+    assert st["accepted"] > 0 and st["bad_signature"] == 0
