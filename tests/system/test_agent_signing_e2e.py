@@ -24,10 +24,26 @@ def _key(path: Path, key: bytes) -> Path:
     return path
 
 
+def _agent_telemetry(zport: int) -> dict:
+    """The leader's latest telemetry, read as the operator over a real Zenoh session."""
+    from swarm_service.bus import BusConfig, SwarmWatcher, parse_endpoints
+
+    bus = BusConfig(connect=tuple(parse_endpoints([f"tcp/127.0.0.1:{zport}"])))
+    with SwarmWatcher(bus, swarm="t", members=["leader"]) as w:
+        end = time.monotonic() + 15.0
+        while time.monotonic() < end:
+            got = w.latest_telemetry("leader")
+            if got is not None:
+                return dict(got[0].body.fields)
+            time.sleep(0.1)
+    raise AssertionError("no telemetry from the leader over Zenoh")
+
+
 def test_signed_agent_flies_a_signed_mock_and_a_wrong_key_is_refused(tmp_path, procs: Procs):
     base = free_port_block(1)
     key = _key(tmp_path / "swarm.key", KEY)
-    cfg = write_config(tmp_path / "swarm.toml", base, free_ports(1), n_followers=0,
+    zports = free_ports(1)
+    cfg = write_config(tmp_path / "swarm.toml", base, zports, n_followers=0,
                        extra=f'[mavlink]\nsigning_key_file = "{key}"\n'
                              "[timing]\nconnect_timeout_s = 3.0\n")
     mock = procs.start("mock", [*MOCK, "--base-port", str(base), "--ready-delay", "1",
@@ -44,6 +60,9 @@ def test_signed_agent_flies_a_signed_mock_and_a_wrong_key_is_refused(tmp_path, p
         time.sleep(0.3)
     else:
         raise AssertionError((tmp_path / "leader.log").read_text()[-2000:])
+    fields = _agent_telemetry(zports[0])
+    assert fields["mavlink_signing"] is True
+    assert fields["sig_rejected"] == {"unsigned": 0, "bad": 0, "replayed": 0, "stale": 0}
     agent.send_signal(signal.SIGTERM)
     assert agent.wait(60) == 0, (tmp_path / "leader.log").read_text()[-2000:]
     recs = read_records(log)
