@@ -164,7 +164,8 @@ class MavlinkConfig:
     """``[mavlink]``: MAVLink 2 signing (off unless a key file is given).
 
     The key file holds 32 raw bytes or 64 hex digits and must not be readable by group or
-    others; the key is never on the command line and never logged.  The outgoing signing
+    others; the key is never on the command line and never logged.  ``{id}`` in the path is
+    replaced by the agent's id (per-vehicle keys from one fleet file).  The outgoing signing
     timestamp persists in ``<state_dir>/<agent id>/signing_timestamp``.
     """
 

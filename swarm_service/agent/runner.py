@@ -107,6 +107,7 @@ def signing_config(cfg: SwarmConfig, me: AgentConfig, state_dir: Path) -> Any:
     path = me.signing_key_file or cfg.mavlink.signing_key_file
     if path is None:
         return None
+    path = path.replace("{id}", me.id)  # like the [zenoh] paths: one file for the whole fleet
     store = TimestampStore(state_dir / "signing_timestamp")
     store.load()  # a corrupt file is an error at start, not in flight
     return SigningConfig(load_key(path), link_id=cfg.mavlink.signing_link_id,
@@ -253,7 +254,8 @@ class Agent:
                                 lim.accel_down_mps2)
             signing = signing_config(cfg, me, self.state_dir)
             if signing is not None:  # the file name only: the key is never logged
-                key_file = me.signing_key_file or cfg.mavlink.signing_key_file
+                key_file = (me.signing_key_file or cfg.mavlink.signing_key_file
+                            or "").replace("{id}", me.id)
                 self.progress(f"{me.id}: MAVLink 2 signing on (key file {key_file}, link id "
                               f"{signing.link_id})")
                 self.log.write("signing", key_file=key_file, link_id=signing.link_id)

@@ -229,7 +229,8 @@ def _last_t(run_dir: Path, aid: str) -> float | None:
 def mock_signing_args(cfg: SwarmConfig) -> list[str]:
     """``sitl-mock`` arguments giving it the swarm's MAVLink signing key file (one key for
     every vehicle it serves); ``[]`` when signing is off."""
-    files = {a.signing_key_file or cfg.mavlink.signing_key_file for a in cfg.agents}
+    files = {f.replace("{id}", a.id) if f is not None else None
+             for a in cfg.agents for f in [a.signing_key_file or cfg.mavlink.signing_key_file]}
     if files == {None}:
         return []
     if len(files) > 1:

@@ -46,5 +46,7 @@ def test_the_shared_key_file_goes_to_the_mock() -> None:
 def test_different_keys_per_agent_cannot_share_one_mock() -> None:
     with pytest.raises(ConfigError, match="one key for all"):
         mock_signing_args(cfg('[mavlink]\nsigning_key_file = "a"', 'signing_key_file = "b"'))
+    with pytest.raises(ConfigError, match="one key for all"):
+        mock_signing_args(cfg('[mavlink]\nsigning_key_file = "keys/{id}.key"'))
     with pytest.raises(ConfigError, match="some none"):
         mock_signing_args(cfg("", 'signing_key_file = "b"'))

@@ -84,3 +84,9 @@ def test_unusable_key_or_timestamp_files_stop_the_agent_at_start_with_the_file_n
     (state / "signing_timestamp").write_text("not a number\n")
     with pytest.raises(SigningError, match="signing_timestamp"):
         signing_config(c, c.leader, state)
+
+
+def test_id_in_the_key_file_path_gives_each_vehicle_its_own_key(tmp_path: Path) -> None:
+    key_file(tmp_path, "leader.key")
+    c = parse(tmp_path, f'[mavlink]\nsigning_key_file = "{tmp_path}/{{id}}.key"\n')
+    assert signing_config(c, c.leader, tmp_path / "state").key.secret == KEY
