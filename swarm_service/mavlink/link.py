@@ -46,6 +46,7 @@ from swarm_service.mavlink.signing import (
     OutgoingTimestamps,
     SignatureVerifier,
     SigningConfig,
+    radio_status_only,
     wall_clock_timestamp,
 )
 from swarm_service.mavlink.telemetry import (
@@ -170,7 +171,9 @@ class VehicleLink:
             self.verifier = SignatureVerifier(
                 signing.key,
                 now_timestamp=wall_timestamp,
-                accept_unsigned=None if signing.require_signed_telemetry else (lambda f: True),
+                accept_unsigned=radio_status_only
+                if signing.require_signed_telemetry
+                else (lambda f: True),
             )
             accept = self.verifier
         self._decoder = FrameDecoder(accept)

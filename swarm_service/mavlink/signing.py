@@ -197,11 +197,23 @@ class TimestampStore:
             raise
 
 
+#: Unsigned frames accepted even with signing on, as ArduPilot and MAVProxy do: RADIO_STATUS
+#: (109) and RADIO (166) come from telemetry radios, which cannot sign.  The link acts on
+#: neither; accepting them only keeps them out of the rejection counters.
+UNSIGNED_OK_MSGIDS = frozenset({109, 166})
+
+
+def radio_status_only(frame: RawFrame) -> bool:
+    """``accept_unsigned`` policy of a signed link: only the radios' own messages."""
+    return frame.msgid in UNSIGNED_OK_MSGIDS
+
+
 @dataclass(frozen=True)
 class SigningConfig:
     """Signing for one link: key, our link id, and where the outgoing timestamp persists.
 
-    ``require_signed_telemetry``: drop every unsigned incoming frame (the default).
+    ``require_signed_telemetry``: drop every unsigned incoming frame except RADIO_STATUS /
+    RADIO (the default); False accepts every unsigned frame (debugging a set-up only).
     """
 
     key: SigningKey

@@ -177,8 +177,20 @@ def test_forged_far_future_telemetry_does_not_lock_out_the_genuine_autopilot() -
             assert [h.custom_mode for h in got] == [0, 4]
             assert link.counters()["sig_bad"] == 1
             ap.conn.sendall(ap.heartbeat(KEY, t + 1, custom_mode=5))  # true replay: dropped
-            link.poll(0.3)
-            assert link.counters()["sig_replayed"] == 1
+            radio = dialect.MAVLink(None, 51, 68)  # a SiK radio: cannot sign
+            ap.conn.sendall(bytes(dialect.MAVLink_radio_status_message(
+                200, 190, 90, 80, 70, 0, 0).pack(radio)))
+            unsigned_hb = dialect.MAVLink_heartbeat_message(2, 3, 81, 6, 3, 3)
+            ap.conn.sendall(bytes(unsigned_hb.pack(dialect.MAVLink(None, 1, 1))))
+            ap.conn.sendall(ap.heartbeat(KEY, t + 2, custom_mode=3))  # marker: after the rest
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end and not (
+                link.last_heartbeat is not None and link.last_heartbeat.custom_mode == 3
+            ):
+                link.poll(0.1)
+            assert link.last_heartbeat is not None and link.last_heartbeat.custom_mode == 3
+            c = link.counters()
+            assert c["sig_replayed"] == 1 and c["sig_unsigned"] == 1  # RADIO_STATUS passes
     finally:
         ap.close()
 
