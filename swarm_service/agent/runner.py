@@ -247,12 +247,12 @@ class Agent:
                        learner=cfg.learner.kind, period_s=cfg.timing.period_s,
                        offset_m=me.offset_m, K_star=self.K_star.ravel().tolist())
         members = [a.id for a in cfg.agents]
+        signing = signing_config(cfg, me, self.state_dir)  # a bad key file: error before flying
         with AgentBus(self._bus_config(), swarm=cfg.name, agent_id=me.id,
                       members=members) as bus:
             self.progress(f"{me.id}: zenoh session open, liveliness token declared")
             accel = AccelLimits(max(lim.horizontal_accel_mps2, 0.01), lim.accel_up_mps2,
                                 lim.accel_down_mps2)
-            signing = signing_config(cfg, me, self.state_dir)
             if signing is not None:  # the file name only: the key is never logged
                 key_file = (me.signing_key_file or cfg.mavlink.signing_key_file
                             or "").replace("{id}", me.id)
