@@ -533,6 +533,7 @@ class Agent:
             "heartbeat_age_s": min(hb_age, 1e6), "position_age_s": min(pos_age, 1e6),
             "healthy": self.health.healthy, "learner": self.cfg.learner.kind,
             "bus_dropped": self._bus.counters().dropped_total,
+            "mavlink_dropped": link.rx_dropped(), "mavlink_rx": link.counters(),
             "failsafe": self.failsafe.mode.name,
             "implausible_leader_states": self.implausible_leader_states,
             "zenoh_alive": sorted(self._bus.alive()),

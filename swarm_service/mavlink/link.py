@@ -378,6 +378,14 @@ class VehicleLink:
             )
         return out
 
+    def rx_dropped(self) -> int:
+        """Received frames dropped as bad: CRC errors, unknown ids, impossible headers,
+        undecodable or non-finite payloads, refused signatures (line noise bytes between
+        frames are in ``bytes_discarded``, not here)."""
+        c = self._decoder.counters
+        return (c.crc_errors + c.unknown_msgid + c.bad_header + c.decode_errors
+                + c.rejected_nonfinite + c.signature_rejected)
+
     # -- identity -------------------------------------------------------------------------
 
     def wait_heartbeat(
