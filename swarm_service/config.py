@@ -8,6 +8,7 @@ reference.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
@@ -22,6 +23,29 @@ CONFIG_VERSION = 1
 Role = Literal["leader", "follower"]
 LearnerKind = Literal["rls", "rls-paper", "qr-solver", "fixed"]
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_BARE_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_MAX_SHOWN = 80
+
+
+def _key(key: object) -> str:
+    """A key as TOML spells it: bare when it can be, else quoted (one line, bounded)."""
+    text = str(key)
+    if _BARE_KEY_RE.match(text) and len(text) <= _MAX_SHOWN:
+        return text
+    quoted = json.dumps(text, ensure_ascii=False)
+    return quoted if len(quoted) <= _MAX_SHOWN else quoted[: _MAX_SHOWN - 3] + "..."
+
+
+def _show(v: object) -> str:
+    """``repr(v)`` for an error message: one line and at most ~80 characters, also for
+    values Python refuses to print whole (integers of more than 4300 digits)."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
+        return f"an integer of {len(str(abs(v))) if abs(v) < 10**4000 else 'over 4000'} digits"
+    try:
+        text = repr(v)
+    except ValueError:  # e.g. a list holding an integer too long to print
+        text = f"a {type(v).__name__} that cannot be shown"
+    return text if len(text) <= _MAX_SHOWN else text[: _MAX_SHOWN - 3] + "..."
 
 
 @dataclass(frozen=True)
@@ -191,7 +215,7 @@ class _Section:
         self.used: set[str] = set()
 
     def _name(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
+        return f"{self.where}.{_key(key)}" if self.where else _key(key)
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -211,14 +235,15 @@ class _Section:
     def done(self) -> None:
         extra = sorted(set(self.data) - self.used)
         if extra:
+            also = ", ".join(_key(k) for k in extra[1:6]) + (", ..." if extra[6:] else "")
             raise ConfigError(f"{self._name(extra[0])}: unknown key"
-                              + (f" (also: {', '.join(extra[1:])})" if extra[1:] else ""))
+                              + (f" (also: {also})" if also else ""))
 
 
 def _check(name: str, v: Any, kind: str, lo: float | None = None, hi: float | None = None,
            choices: tuple[str, ...] = (), lo_open: bool = False) -> Any:
     def bad(expect: str) -> ConfigError:
-        return ConfigError(f"{name}: expected {expect}, found {v!r}")
+        return ConfigError(f"{name}: expected {expect}, found {_show(v)}")
 
     if kind == "str":
         if not isinstance(v, str) or not v:
@@ -255,11 +280,18 @@ def _check(name: str, v: Any, kind: str, lo: float | None = None, hi: float | No
         return tuple(v)
     if kind == "float_list":
         if (not isinstance(v, list) or not v or not all(
-                isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
+                isinstance(s, (int, float)) and not isinstance(s, bool) and _finite(s)
                 for s in v)):
             raise bad("a non-empty list of finite numbers")
         return tuple(float(s) for s in v)
     raise AssertionError(kind)
+
+
+def _finite(x: float) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an integer beyond the float range
+        return False
 
 
 def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
@@ -268,7 +300,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     version = top.get("version", "int")
     if version != CONFIG_VERSION:
         raise ConfigError(f"version: this swarm-service reads version {CONFIG_VERSION} files, "
-                          f"found {version}")
+                          f"found {_show(version)}")
     sw = top.section("swarm")
     name = sw.get("name", "name")
     problem = sw.get("problem", "str", "altitude", choices=("altitude",))
@@ -330,9 +362,10 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     Q_accel = w.get("Q_accel", "float", 0.5, lo=0.0, hi=1e6)
     w.done()
     if len(Q) != 4 or any(q < 0 for q in Q):
-        raise ConfigError(f"weights.Q_diag: expected 4 non-negative numbers, found {list(Q)}")
+        raise ConfigError("weights.Q_diag: expected 4 non-negative numbers, found "
+                          f"{_show(list(Q))}")
     if len(R) != 1 or R[0] <= 0:
-        raise ConfigError(f"weights.R_diag: expected 1 positive number, found {list(R)}")
+        raise ConfigError(f"weights.R_diag: expected 1 positive number, found {_show(list(R))}")
 
     lm = top.section("limits")
     limits = Limits(
@@ -434,14 +467,14 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
             for li, ta in ph.edges:
                 for who in (li, ta):
                     if who not in ids:
-                        raise ConfigError(f"topology.phases[{j}].edges: unknown agent {who!r}")
+                        raise ConfigError(f"topology.phases[{j}].edges: unknown agent {_show(who)}")
                 if li == leaders[0].id:
                     raise ConfigError(f"topology.phases[{j}].edges: the leader listens to no one")
     else:
         for i, a in enumerate(agents):
             for nb in a.neighbours:
                 if nb not in ids or nb == a.id:
-                    raise ConfigError(f"agents[{i}].neighbours: unknown agent {nb!r}")
+                    raise ConfigError(f"agents[{i}].neighbours: unknown agent {_show(nb)}")
             if a.role == "leader" and a.neighbours:
                 raise ConfigError(f"agents[{i}].neighbours: the leader listens to no one")
     topology = TopologyConfig(kind=kind, preset=preset, phases=tuple(phases),
@@ -467,6 +500,8 @@ def load(path: str | Path) -> SwarmConfig:
         raise ConfigError(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: invalid TOML: {e}") from None
+    except ValueError as e:  # tomllib lets int()'s digit limit through (> 4300 digits)
+        raise ConfigError(f"{p}: invalid TOML: {str(e).split(':')[0]}") from None
     return parse(data, str(p))
 
 
