@@ -98,6 +98,9 @@ class LinkStats:
     tx_lost: int = 0
     tx_dropped: int = 0
     tx_skipped_v1: int = 0
+    tx_unbuildable: int = 0
+    """Telemetry not sent because a value was out of its wire range (NaN, or an int beyond
+    the field's width), e.g. after absurd SIM_* parameters drove the physics there."""
     parser_resets: int = 0
     handler_errors: int = 0
 
@@ -119,6 +122,10 @@ def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
     crc = apm.x25crc(header[1:] + payload)
     crc.accumulate(struct.pack("B", msg.crc_extra))
     return header + payload + struct.pack("<H", crc.crc)
+
+
+#: What building or packing a message raises for a value outside its wire range.
+_UNBUILDABLE = (struct.error, OverflowError, ValueError)
 
 
 class Link:
@@ -342,9 +349,13 @@ class VehicleEndpoint:
                 interval = link.intervals_s[msg_id]
                 nxt = due + interval
                 link.next_due_s[msg_id] = nxt if nxt > now else now + interval
-                m = self.build(msg_id)
-                if m is not None:
-                    self.send(link, m)
+                try:
+                    m = self.build(msg_id)
+                    if m is not None:
+                        self.send(link, m)
+                except _UNBUILDABLE:
+                    # drop and count: one message must not stop the loop serving every vehicle
+                    link.stats.tx_unbuildable += 1
         self.flush_delayed()
 
     # ------------------------------------------------------------------ builders
