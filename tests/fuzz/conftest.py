@@ -12,9 +12,10 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from swarm_service.mavlink import telemetry as tm
@@ -209,3 +210,13 @@ class SplicingProxy:
             with contextlib.suppress(KeyError, ValueError):
                 sel.unregister(s)
             s.close()
+
+
+@pytest.fixture
+def server() -> Iterator[Any]:
+    """In-process sitl_mock servers on a thread (tests/mock/conftest.py's factory)."""
+    from tests.mock.conftest import ServerFactory
+
+    f = ServerFactory()
+    yield f
+    f.stop_all()

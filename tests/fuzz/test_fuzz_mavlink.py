@@ -48,13 +48,13 @@ def _finite_position(p: tm.LocalPosition) -> bool:
 
 
 @settings(max_examples=400, deadline=None)
-@given(st.sampled_from(DECODED_IDS), st.randoms(use_true_random=False), st.booleans())
+@given(st.sampled_from(DECODED_IDS), st.integers(0, 2**32 - 1), st.booleans())
 def test_decoded_messages_with_random_fields_are_typed_or_dropped_as_non_finite(
-    msgid: int, rng: random.Random, v1: bool
+    msgid: int, seed: int, v1: bool
 ) -> None:
     """Oracle: a decoded message is dropped (``rejected_nonfinite``) exactly when a float the
     decoder reads is NaN/inf; otherwise it comes out typed with the wire values converted."""
-    msg = random_message(msgid, rng, nasty_p=0.15)
+    msg = random_message(msgid, random.Random(seed), nasty_p=0.15)
     d = FrameDecoder()
     out = d.feed(pack(msg, sysid=SYSID, compid=1, v1=v1))
     bad = has_nonfinite_decoded_float(msg)
@@ -168,11 +168,12 @@ def _hostile_chunk(kind: int, rng: random.Random) -> tuple[bytes, int]:
 
 @settings(max_examples=150, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(st.lists(st.integers(0, 5), min_size=1, max_size=12), st.randoms(use_true_random=False),
+@given(st.lists(st.integers(0, 5), min_size=1, max_size=12), st.integers(0, 2**32 - 1),
        st.booleans())
 def test_vehicle_link_over_udp_survives_hostile_datagrams_and_keeps_decoding(
-    udp_autopilot: UdpAutopilot, kinds: list[int], rng: random.Random, one_datagram: bool
+    udp_autopilot: UdpAutopilot, kinds: list[int], seed: int, one_datagram: bool
 ) -> None:
+    rng = random.Random(seed)
     ap = udp_autopilot
     link = ap.link
     before = link.counters()
