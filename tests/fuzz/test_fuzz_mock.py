@@ -231,3 +231,34 @@ def test_mock_under_tcp_and_udp_fuzz_keeps_its_physics_rate_and_answers_afterwar
         assert _ack(udp, lambda b: udp.sendto(b, mock_addr) and None,
                     apm.MAV_CMD_DO_SET_MODE, guided, 10.0) == 0
         assert inst.client is not None and inst.client.link is tcp_link  # never dropped
+
+
+@pytest.mark.parametrize("name", ["SIM_WIND_SPD", "SIM_DRAG_LIN", "SIM_VEL_NOISE", "SIM_BIAS_Z"])
+def test_absurd_physics_parameters_drop_unsendable_telemetry_instead_of_stopping(
+    name: str,
+) -> None:
+    """Regression: PARAM_SET of one of these to 1e9 made a field overflow its wire type and
+    the struct.error stopped the server loop (every vehicle of the process)."""
+    store = ParamStore()
+    store.set("SIM_ARM_DELAY", 0.0)
+    v = Vehicle(store)
+    ep = VehicleEndpoint(v, 0, 0)
+    sent: list[bytes] = []
+    link = ep.add_link("t", sent.append)
+    for mid in (apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED, apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                apm.MAVLINK_MSG_ID_SYS_STATUS, apm.MAVLINK_MSG_ID_VFR_HUD,
+                apm.MAVLINK_MSG_ID_ATTITUDE, apm.MAVLINK_MSG_ID_GPS_RAW_INT):
+        link.set_interval(mid, 0.05, 0.0)
+    v.set_mode(Mode.GUIDED)
+    v.arm()
+    v.takeoff(2.0)
+    tx = apm.MAVLink(None, 255, 190)
+    ep.receive(link, bytes(apm.MAVLink_param_set_message(1, 1, name.encode(), 1e9, 9).pack(tx)))
+    assert store.get(name) == 1e9
+    for _ in range(1000):
+        v.step(0.005)
+        ep.tick()
+    assert link.stats.tx_unbuildable > 0
+    parser = apm.MAVLink(None)
+    got = {m.get_type() for m in parser.parse_buffer(b"".join(sent[-200:])) or []}
+    assert "HEARTBEAT" in got or "SYS_STATUS" in got or "ATTITUDE" in got  # still talking
