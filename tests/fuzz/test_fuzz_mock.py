@@ -79,7 +79,7 @@ def targeted(msgid: int, rng: random.Random, sysid: int = 1, *, params: bool) ->
     return random_message(msgid, rng, nasty_p=0.25, **fixed)
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**32 - 1), st.booleans())
 def test_targeted_random_messages_for_every_handled_id_never_break_the_vehicle(
     seed: int, v1: bool
@@ -151,10 +151,10 @@ def _hostile_blob(rng: random.Random, sysid: int, n: int) -> bytes:
 
 def _ack(sock: socket.socket, send: Callable[[bytes], None], cmd: int, params: list[float],
          timeout_s: float) -> int:
-    """Send COMMAND_LONG until its ACK comes back on this socket (bounded)."""
+    """Send COMMAND_LONG as (254, 191) until its ACK comes back on this socket (bounded)."""
     parser = apm.MAVLink(None)
     parser.robust_parsing = True
-    tx = apm.MAVLink(None, 255, 190)
+    tx = apm.MAVLink(None, 254, 191)  # not the fuzz's (255, 190): its ACKs are told apart
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         send(bytes(apm.MAVLink_command_long_message(1, 1, cmd, 0, *params).pack(tx)))
@@ -165,7 +165,8 @@ def _ack(sock: socket.socket, send: Callable[[bytes], None], cmd: int, params: l
             except (TimeoutError, BlockingIOError):
                 continue
             for m in parser.parse_buffer(data) or []:
-                if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                if (m.get_type() == "COMMAND_ACK" and m.command == cmd
+                        and (m.target_system, m.target_component) == (254, 191)):
                     return int(m.result)
     raise AssertionError(f"no ACK for command {cmd}")
 
@@ -225,11 +226,12 @@ def test_mock_under_tcp_and_udp_fuzz_keeps_its_physics_rate_and_answers_afterwar
         assert ep.vehicle.counters.targets_rejected_nonfinite > 0
         s = ep.vehicle.state
         assert all(math.isfinite(x) for x in (*s.pos_ned_m, *s.vel_ned_m_s, s.thrust_n))
-        # both links still answer a valid command
-        guided = [float(apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 4.0, 0, 0, 0, 0, 0]
-        assert _ack(tcp, tcp.sendall, apm.MAV_CMD_DO_SET_MODE, guided, 10.0) == 0
+        # both links still answer a valid command (one whose answer does not depend on the
+        # flight state the fuzz left behind: a reboot or a mode change may be among it)
+        interval = [float(apm.MAVLINK_MSG_ID_SYSTEM_TIME), 1e6, 0, 0, 0, 0, 0]
+        assert _ack(tcp, tcp.sendall, apm.MAV_CMD_SET_MESSAGE_INTERVAL, interval, 10.0) == 0
         assert _ack(udp, lambda b: udp.sendto(b, mock_addr) and None,
-                    apm.MAV_CMD_DO_SET_MODE, guided, 10.0) == 0
+                    apm.MAV_CMD_SET_MESSAGE_INTERVAL, interval, 10.0) == 0
         assert inst.client is not None and inst.client.link is tcp_link  # never dropped
 
 

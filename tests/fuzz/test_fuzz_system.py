@@ -80,6 +80,7 @@ class MavlinkGarbage:
             pack(random_message(253, self.rng, nasty_p=0.0), sysid=FOLLOWER_SYSID),
         ]
         self._genuine = genuine
+        self._foreign = [s for s in range(256) if s != FOLLOWER_SYSID]
 
     def __call__(self) -> bytes:
         rng = self.rng
@@ -98,8 +99,7 @@ class MavlinkGarbage:
             elif kind == 2:  # CRC-valid random payloads, decoded ids, a foreign sysid
                 mid = rng.choice(DECODED_IDS)
                 out.append(crc_frame(mid, rng.randbytes(rng.randrange(1, 256)),
-                                     sysid=rng.choice([s for s in range(1, 255)
-                                                       if s != FOLLOWER_SYSID]),
+                                     sysid=rng.choice(self._foreign),
                                      compid=rng.randrange(256), seq=self._seq,
                                      v1=rng.random() < 0.4))
                 self.crc_valid_frames += 1
@@ -125,8 +125,8 @@ class MavlinkGarbage:
             else:  # any dialect id, random payload (reaches pymavlink's unpacker)
                 mid = rng.choice(sorted(dialect_ids()))
                 out.append(crc_frame(mid, rng.randbytes(rng.randrange(1, 256)),
-                                     sysid=rng.randrange(256), compid=rng.randrange(256),
-                                     seq=self._seq))
+                                     sysid=rng.choice(self._foreign),
+                                     compid=rng.randrange(256), seq=self._seq))
                 self.crc_valid_frames += 1
         return b"".join(out)
 
