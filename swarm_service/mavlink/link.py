@@ -395,6 +395,14 @@ class VehicleLink:
             out.update(sig_ts_saves=self._out_ts.saves, sig_ts_save_errors=self._out_ts.save_errors)
         return out
 
+    def rx_dropped(self) -> int:
+        """Received frames dropped as bad: CRC errors, unknown ids, impossible headers,
+        undecodable or non-finite payloads, refused signatures (line noise bytes between
+        frames are in ``bytes_discarded``, not here)."""
+        c = self._decoder.counters
+        return (c.crc_errors + c.unknown_msgid + c.bad_header + c.decode_errors
+                + c.rejected_nonfinite + c.signature_rejected)
+
     # -- identity -------------------------------------------------------------------------
 
     def wait_heartbeat(
