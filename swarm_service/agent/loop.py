@@ -38,12 +38,22 @@ class LoopStats:
     """Due times skipped because a tick ran more than a whole period late."""
     exec_s: deque[float] = field(default_factory=lambda: deque(maxlen=2048))
     lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=2048))
+    start_s: deque[float] = field(default_factory=lambda: deque(maxlen=2048))
+    """Start instants of the same recent ticks (clock seconds; for windowed benchmarks)."""
 
     def percentile(self, which: str, q: float) -> float:
         data = sorted(self.exec_s if which == "exec" else self.lateness_s)
         if not data:
             return 0.0
         return data[min(len(data) - 1, int(q * (len(data) - 1) + 0.5))]
+
+    def record(self) -> dict[str, object]:
+        """Counters and the recent per-tick timings (start, execution, lateness [s]) as one
+        JSON-able record; ``bench/`` windows these by start time."""
+        return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
+                "start_s": [round(v, 6) for v in self.start_s],
+                "exec_s": [round(v, 7) for v in self.exec_s],
+                "lateness_s": [round(v, 7) for v in self.lateness_s]}
 
 
 class FixedRateLoop:
@@ -86,6 +96,7 @@ class FixedRateLoop:
             st.ticks += 1
             st.exec_s.append(end - start)
             st.lateness_s.append(start - due)
+            st.start_s.append(start)
             prev_start = start
             k += 1
             due += self.period

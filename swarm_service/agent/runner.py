@@ -339,7 +339,12 @@ class Agent:
     def _fly(self, link: Any, bus: Any) -> None:
         self._link, self._bus = link, bus
         self._tick_count = 0
-        self.loop.run(self._tick)
+        try:
+            self.loop.run(self._tick)
+        finally:  # per-tick timings for bench/ (one record per flight)
+            self.log.write("timing", period_s=self.cfg.timing.period_s, **self.loop.stats.record(),
+                           position_to_setpoint_s=[[round(a, 6), round(b, 7)] for a, b
+                                                   in link.position_to_setpoint_s])
 
     def _neighbour_states(self, now_wall: float) -> tuple[list[tuple[float, Array]], int | None,
                                                            dict[str, float]]:
@@ -482,6 +487,7 @@ class Agent:
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
+                           neighbour_age_s=ages,
                            K=(self.follower.K.ravel().tolist() if self.follower else []),
                            **self._counters())
         if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:

@@ -183,6 +183,11 @@ class VehicleLink:
         self.status_texts: collections.deque[StatusText] = collections.deque(maxlen=50)
         self._heartbeat_t: float = -math.inf
         self._position_t: float = -math.inf
+        self._position_unused = False
+        self.position_to_setpoint_s: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=4096)
+        """(send instant, seconds from the newest LOCAL_POSITION_NED being read to the first
+        setpoint sent after it), recent pairs; a benchmark figure, never used for control."""
         self._backlog: collections.deque[Telemetry] = collections.deque(maxlen=_BACKLOG)
         self._requested_rates: dict[int, float] = {}
         self.foreign_frames = 0
@@ -316,6 +321,7 @@ class VehicleLink:
         elif isinstance(t, LocalPosition):
             self.last_position = t
             self._position_t = now
+            self._position_unused = True
         elif isinstance(t, Attitude):
             self.last_attitude = t
         elif isinstance(t, SysStatus):
@@ -461,7 +467,12 @@ class VehicleLink:
     def send_target(self, target: LocalNedTarget) -> bool:
         """Send a built SET_POSITION_TARGET_LOCAL_NED; non-blocking, False if not sent."""
         self._check_open()
-        return self._send(self._enc.set_position_target_local_ned_encode(*target))
+        ok = self._send(self._enc.set_position_target_local_ned_encode(*target))
+        if ok and self._position_unused:
+            self._position_unused = False
+            sent = self._clock()
+            self.position_to_setpoint_s.append((sent, sent - self._position_t))
+        return ok
 
     def send_accel_setpoint(
         self, a_north_mps2: float, a_east_mps2: float, a_up_mps2: float
