@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--rate-hz", type=float, default=200.0)
     ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--json", action="store_true", help="print only the JSON document")
     args = ap.parse_args(argv)
 
     port = _free_port()
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         "payload_bytes": len(encode(state, sender="lead", seq=0, sent_at_s=0.0)),
     }
     print(json.dumps(result))
+    if args.json:
+        return 0
     print()
     print(f"{'metric':<24}{'value':>12}")
     for k in ("samples", "lost", "dropped_by_receiver", "p50_us", "p90_us", "p99_us", "max_us",

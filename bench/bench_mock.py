@@ -185,8 +185,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--counts", default="1,5,10,20,40", help="vehicle counts to try")
     ap.add_argument("--seconds", type=float, default=10.0, help="measurement window per count")
+    ap.add_argument("--json", action="store_true", help="print only the JSON document")
     a = ap.parse_args()
     rows = [measure(int(n), a.seconds) for n in a.counts.split(",")]
+    best = max((r.vehicles for r in rows if r.real_time), default=0)
+    doc = {"bench": "sitl_mock_real_time", "telemetry_hz": RATE_HZ,
+           "max_real_time_vehicles_tried": best, "rows": [asdict(r) for r in rows]}
+    if a.json:
+        print(json.dumps(doc))
+        return 0
     print(
         f"{'vehicles':>8} {'sim/wall min':>12} {'mean':>6} {'rx Hz min':>9} {'mean':>6} "
         f"{'server CPU':>10} {'real time':>9}"
@@ -197,17 +204,7 @@ def main() -> int:
             f"{r.rx_hz_min:>9.1f} {r.rx_hz_mean:>6.1f} {r.server_cpu:>10.2f} "
             f"{'yes' if r.real_time else 'NO':>9}"
         )
-    best = max((r.vehicles for r in rows if r.real_time), default=0)
-    print(
-        json.dumps(
-            {
-                "bench": "sitl_mock_real_time",
-                "telemetry_hz": RATE_HZ,
-                "max_real_time_vehicles_tried": best,
-                "rows": [asdict(r) for r in rows],
-            }
-        )
-    )
+    print(json.dumps(doc))
     return 0
 
 

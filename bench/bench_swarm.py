@@ -116,7 +116,7 @@ class SwarmRun:
         self.cfg_path.write_text(demo_config(n, base, zports, run_dir / "state", learner,
                                              self.period))
         self.ids = ["leader"] + [f"f{i}" for i in range(1, n)]
-        self.sup = Supervisor(report=lambda s: None, agent_grace_s=60.0 if profile else 3.0,
+        self.sup = Supervisor(report=lambda s: None, agent_grace_s=60.0 if profile else 1.0,
                               mock_grace_s=3.0)
         self.sup.add("sitl-mock", mock_argv(n, base, ready_delay_s=0.0, seed=seed),
                      run_dir / "mock.log", kind="mock")

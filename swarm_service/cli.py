@@ -67,6 +67,16 @@ def _build_parser() -> argparse.ArgumentParser:
     la.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for every agent (repeatable)")
 
+    b = sub.add_parser("bench", help="measure learner cost, control tick, consensus, scale",
+                       description="Run the programs under bench/ (learner cost, control tick "
+                                   "at 10/20/50 Hz, consensus latency, the swarm-size sweep at "
+                                   "20 Hz on sitl-mock, mock throughput) and print a table.")
+    b.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    b.add_argument("--quick", action="store_true",
+                   help="fewer repetitions, scale up to N = 10 (about two minutes)")
+    b.add_argument("--smoke", action="store_true", help=argparse.SUPPRESS)
+    b.add_argument("--output", metavar="FILE", help="also write the JSON document to FILE")
+
     rp = sub.add_parser("report", help="render the summary and plots of a run folder again")
     rp.add_argument("run_dir", metavar="RUN_DIR")
     rp.add_argument("--json", action="store_true")
@@ -140,6 +150,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return run_launch(args.config, args.with_mock,
                               Path(args.run_dir) if args.run_dir else None, args.agent_arg)
+        if args.cmd == "bench":
+            from swarm_service.ops.bench import bench_main
+
+            return bench_main(args.json, args.quick, args.smoke, args.output)
         if args.cmd == "report":
             from swarm_service.ops.report import report_main
 
