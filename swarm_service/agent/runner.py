@@ -80,7 +80,7 @@ def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
 def initial_gain(pr: Problem) -> Array:
     """``K_0``: stabilising and deliberately conservative (LQR with Q/10, R·10)."""
     Ad, Bd = pr.discrete
-    return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0).K
+    return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0, method="doubling").K
 
 
 def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
@@ -139,7 +139,7 @@ class Agent:
         self.health = Health()
         self.loop = FixedRateLoop(cfg.timing.period_s, clock, time.sleep)
         self._stop_requested = threading.Event()
-        self.K_star = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd).K
+        self.K_star = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd, method="doubling").K
         self.follower: FollowerController | None = None
         self.leader: LeaderController | None = None
         self.worker: LearnerWorker | None = None

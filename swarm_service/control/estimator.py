@@ -12,9 +12,9 @@ steady-state Kalman gain for the given noise levels (one DARE at start-up).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as sla
 
 from swarm_service.control.linalg import Array
+from swarm_service.control.riccati import dare_doubling
 
 
 class VerticalKalman:
@@ -25,9 +25,9 @@ class VerticalKalman:
         self.C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         Qn = np.diag([q_v, q_p, q_a])
         Rn = np.diag([max(sigma_v_mps, 1e-5) ** 2, max(sigma_p_m, 1e-5) ** 2])
-        P = sla.solve_discrete_are(self.A.T, self.C.T, Qn, Rn)
+        P = dare_doubling(self.A.T, self.C.T, Qn, Rn)  # the filter DARE is the dual one
         S = self.C @ P @ self.C.T + Rn
-        self.L = sla.solve(S.T, (P @ self.C.T).T).T  # P Cᵀ S⁻¹ without forming S⁻¹
+        self.L = np.linalg.solve(S.T, (P @ self.C.T).T).T  # P Cᵀ S⁻¹ without forming S⁻¹
         self.x: Array | None = None
 
     def reset(self, v_mps: float, p_m: float, a_mps2: float = 0.0) -> None:

@@ -37,7 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from swarm_service.control.linalg import Array, P_of_theta, n_quad, quad_basis, sym, theta_of_P
+from swarm_service.control.linalg import (
+    Array,
+    P_of_theta,
+    n_quad,
+    quad_basis,
+    solve_triangular,
+    sym,
+    theta_of_P,
+)
 from swarm_service.control.qr_rls import QRRLS
 from swarm_service.control.riccati import dlqr_gain
 
@@ -297,19 +305,17 @@ class LstdQLearner:
 
     def solve(self) -> Array | None:
         """The LSTD fixed point ``w = [θ; ρ]`` (None while unexcited or singular)."""
-        import scipy.linalg as sla
-
         Rm = np.array(self.rls.R)
         if np.min(np.abs(np.diag(Rm))) <= 0.0:
             return None
         w = np.array(self.rls.w)
-        RtC = sla.solve_triangular(Rm.T, self.C, lower=True)  # Φ^{-1/2} C
+        RtC = solve_triangular(Rm.T, self.C, lower=True)  # Φ^{-1/2} C
         M = Rm - RtC
         Qm, Rq = np.linalg.qr(M)  # Householder (LAPACK geqrf)
         d = np.abs(np.diag(Rq))
         if d.min() <= 1e-12 * d.max():
             return None
-        sol = sla.solve_triangular(Rq, Qm.T @ w, lower=False)
+        sol = solve_triangular(Rq, Qm.T @ w, lower=False)
         return sol if np.all(np.isfinite(sol)) else None
 
     def _propose(self) -> Candidate | None:

@@ -1,7 +1,10 @@
 """Small linear-algebra helpers shared by the learners: shape checks, the quadratic basis of
-eq. (15) in Algorithm 2 and its inverse (step 21), symmetrisation and definiteness tests.
+eq. (15) in Algorithm 2 and its inverse (step 21), symmetrisation and definiteness tests, and
+the two dense kernels the agent needs at run time (matrix exponential, triangular solve).
 
-Pure numpy; no I/O.
+Pure numpy; no I/O.  The agent's import path stays free of scipy (about 27 MB of resident
+memory per process, see ``bench/README.md``); scipy remains the reference in the offline
+experiments and the tests check these kernels against it.
 """
 
 from __future__ import annotations
@@ -94,3 +97,51 @@ def spectral_radius(M: Array) -> float:
 def rel_err(P: Array, P_ref: Array) -> float:
     """Relative Frobenius error ``||P - P_ref|| / ||P_ref||``."""
     return float(np.linalg.norm(P - P_ref) / np.linalg.norm(P_ref))
+
+
+# Higham (2005), "The scaling and squaring method for the matrix exponential revisited":
+# Padé [13/13] coefficients and the 1-norm bound up to which it is accurate to unit roundoff.
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+
+
+def expm(A: Array) -> Array:
+    """``e^A`` by scaling and squaring with the Padé [13/13] approximant (Higham 2005).
+
+    ``e^A = (e^{A/2^s})^{2^s}`` with ``s`` chosen so that ``||A/2^s||_1 <= θ13``, where
+    ``r13(X) = (V - U)^{-1} (V + U)`` (one linear solve, no explicit inverse).
+    """
+    A = np.asarray(A, dtype=np.float64)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise DimensionError(f"expm: expected a square matrix, found {A.shape}")
+    norm = float(np.linalg.norm(A, 1))
+    s = max(0, int(np.ceil(np.log2(norm / _THETA13)))) if norm > _THETA13 else 0
+    X = A / 2.0**s
+    b = _PADE13
+    eye = np.eye(A.shape[0])
+    X2 = X @ X
+    X4 = X2 @ X2
+    X6 = X4 @ X2
+    U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2) + b[7] * X6 + b[5] * X4 + b[3] * X2
+             + b[1] * eye)
+    V = X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2) + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * eye
+    E = np.linalg.solve(V - U, V + U)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def solve_triangular(T: Array, b: Array, lower: bool = False) -> Array:
+    """Solve ``T x = b`` for triangular ``T`` by substitution (``b`` a vector or a matrix)."""
+    T = np.asarray(T, dtype=np.float64)
+    x = np.array(b, dtype=np.float64, copy=True)
+    n = T.shape[0]
+    rows = range(n) if lower else range(n - 1, -1, -1)
+    for i in rows:
+        if lower:
+            x[i] = (x[i] - T[i, :i] @ x[:i]) / T[i, i]
+        else:
+            x[i] = (x[i] - T[i, i + 1:] @ x[i + 1:]) / T[i, i]
+    return x

@@ -55,9 +55,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-import scipy.linalg as sla
 
-from swarm_service.control.linalg import Array, as_matrix
+from swarm_service.control.linalg import Array, as_matrix, expm
 
 G_MPS2 = 9.81
 """Gravity [m/s²] (paper, eq. 36)."""
@@ -132,7 +131,7 @@ def zoh(A: Array, B: Array, Ts: float) -> tuple[Array, Array]:
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A
     M[:n, n:] = B
-    Phi = sla.expm(M * Ts)
+    Phi = expm(M * Ts)
     return Phi[:n, :n], Phi[:n, n:]
 
 

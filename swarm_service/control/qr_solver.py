@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 
 from swarm_service.control.linalg import Array, P_of_theta, as_matrix, is_pd, n_quad, rel_err
 from swarm_service.errors import NotExcitingError, NotStabilisingError
@@ -172,6 +171,8 @@ def householder_lstsq(Phi: Array, y: Array, rcond: float = 1e-10) -> tuple[Array
     # the units of ξ, u and ψ; θ is scaled back after the solve.
     scale = np.linalg.norm(Phi, axis=0)
     scale[scale == 0.0] = 1.0
+    import scipy.linalg as sla  # column pivoting (not in numpy); loaded by this learner only
+
     Qm, Rm, piv = sla.qr(Phi / scale, mode="economic", pivoting=True)
     d = np.abs(np.diag(Rm))
     rank = int(np.sum(d > rcond * d[0])) if d[0] > 0 else 0
