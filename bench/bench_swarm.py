@@ -34,6 +34,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import statistics
 import sys
@@ -61,6 +62,28 @@ def cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def thread_cpu_seconds(pid: int) -> dict[str, float]:
+    """CPU time [s] of each thread of a process, keyed by ``main`` (the control loop: the
+    thread whose id is the pid) or the thread's name with digits dropped (zenoh's runtime
+    threads are named; other Python threads, e.g. the learner, show as ``python``)."""
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                raw = f.read()
+        except OSError:
+            continue
+        name = raw[raw.index("(") + 1:raw.rindex(")")]
+        fields = raw.rsplit(")", 1)[1].split()
+        key = "main" if tid == str(pid) else name.rstrip("0123456789-_") or name
+        out[key] = out.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return out
 
 
 def memory_mb(pid: int) -> tuple[float, float]:
@@ -107,7 +130,8 @@ class SwarmRun:
     """Owns a run folder, the mock and the agents of one measurement."""
 
     def __init__(self, n: int, rate_hz: float, learner: str, run_dir: Path,
-                 seed: int = 1, profile: str | None = None) -> None:
+                 seed: int = 1, profile: str | None = None,
+                 switch_interval_s: float | None = None) -> None:
         self.n, self.rate_hz, self.learner, self.run_dir = n, rate_hz, learner, run_dir
         self.period = 1.0 / rate_hz
         base, zports = pick_ports(n, n, random.Random(seed * 1000 + n))
@@ -124,6 +148,9 @@ class SwarmRun:
             argv = agent_argv(self.cfg_path, aid, run_dir / "agents" / f"{aid}.jsonl")
             if aid == profile:  # the main (control-loop) thread under cProfile
                 argv[1:1] = ["-m", "cProfile", "-o", str(run_dir / f"{aid}.prof")]
+            elif switch_interval_s is not None:  # experiment: the GIL hand-over interval
+                argv[1:3] = ["-c", f"import sys; sys.setswitchinterval({switch_interval_s}); "
+                             "from swarm_service.cli import main; sys.exit(main(sys.argv[1:]))"]
             self.sup.add(aid, argv, run_dir / "agents" / f"{aid}.log")
 
     def pids(self) -> dict[str, int]:
@@ -163,12 +190,12 @@ class SwarmRun:
 
 def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
             learner: str = "rls", run_dir: Path | None = None, seed: int = 1,
-            profile: str | None = None) -> dict[str, Any]:
-    own_tmp = None
-    if run_dir is None:
-        own_tmp = tempfile.TemporaryDirectory(prefix=f"bench-swarm-{n}-")
-        run_dir = Path(own_tmp.name)
-    run = SwarmRun(n, rate_hz, learner, run_dir, seed, profile)
+            profile: str | None = None,
+            switch_interval_s: float | None = None) -> dict[str, Any]:
+    own_tmp = run_dir is None
+    if run_dir is None:  # removed after a successful run, kept (named in the error) otherwise
+        run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
+    run = SwarmRun(n, rate_hz, learner, run_dir, seed, profile, switch_interval_s)
     try:
         startup_s = run.start_and_wait_airborne(60.0 + 3.0 * n)
         time.sleep(settle_s)
@@ -176,15 +203,21 @@ def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
         agent_pids = {k: v for k, v in pids.items() if k != "sitl-mock"}
         m0, w0 = time.monotonic(), time.time()
         c0 = {k: cpu_seconds(p) for k, p in pids.items()}
+        t0 = {k: thread_cpu_seconds(p) for k, p in agent_pids.items()}
         time.sleep(seconds / 2)
         mem = [memory_mb(p) for p in agent_pids.values()]
         time.sleep(seconds / 2)
         c1 = {k: cpu_seconds(p) for k, p in pids.items() if k in c0}
+        t1 = {k: thread_cpu_seconds(p) for k, p in agent_pids.items()}
         m1, w1 = time.monotonic(), time.time()
     finally:
         run.stop()
     wall = m1 - m0
     cpu = {k: (c1[k] - c0[k]) / wall for k in c1}
+    by_thread: dict[str, float] = {}
+    for k, th in t1.items():
+        for name, v in th.items():
+            by_thread[name] = by_thread.get(name, 0.0) + (v - t0.get(k, {}).get(name, 0.0)) / wall
     execs: list[float] = []
     lates: list[float] = []
     p2s: list[float] = []
@@ -228,7 +261,8 @@ def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
                     ages += [float(v) for v in (r.get("neighbour_age_s") or {}).values()]
     due = ticks + skipped
     out: dict[str, Any] = {
-        "n": n, "rate_hz": rate_hz, "learner": learner, "window_s": round(wall, 2),
+        "n": n, "rate_hz": rate_hz, "learner": learner, "switch_interval_s": switch_interval_s,
+        "window_s": round(wall, 2),
         "startup_s": round(startup_s, 1),
         "miss_rate": (overruns + skipped + learner_misses) / due if due else math.nan,
         "overruns": overruns, "skipped": skipped, "learner_deadline_misses": int(learner_misses),
@@ -247,6 +281,8 @@ def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
         "cpu_cores": sum(cpu.values()),
         "cpu_cores_mock": cpu.get("sitl-mock", math.nan),
         "cpu_cores_per_agent": (sum(v for k, v in cpu.items() if k != "sitl-mock") / (n or 1)),
+        "agent_cpu_cores_by_thread": {k: round(v, 4) for k, v in
+                                      sorted(by_thread.items(), key=lambda kv: -kv[1])},
         "rss_mb_per_agent": statistics.fmean(r for r, _ in mem) if mem else math.nan,
         "rss_mb_max": max((r for r, _ in mem), default=math.nan),
         "pss_mb_per_agent": statistics.fmean(p for _, p in mem) if mem else math.nan,
@@ -254,8 +290,8 @@ def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
     }
     if missing:
         out["agents_without_timing"] = missing
-    if own_tmp is not None:
-        own_tmp.cleanup()
+    if own_tmp:
+        shutil.rmtree(run_dir, ignore_errors=True)
     return out
 
 
@@ -269,6 +305,9 @@ def main(argv: list[str] | None = None) -> int:
                                                          "fixed"))
     ap.add_argument("--keep", metavar="DIR", help="keep the run folders under DIR")
     ap.add_argument("--json", action="store_true", help="print only the JSON document")
+    ap.add_argument("--switch-interval", type=float, metavar="S",
+                    help="experiment: run every agent with sys.setswitchinterval(S) (default "
+                         "Python's 0.005)")
     ap.add_argument("--profile", metavar="AGENT", help="run AGENT (e.g. f1) under cProfile; the "
                     "profile goes to <run folder>/AGENT.prof (use with --keep)")
     a = ap.parse_args(argv)
@@ -276,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     for n in (int(x) for x in a.n.split(",")):
         load = os.getloadavg()[0]
         rd = Path(a.keep) / f"n{n}-{a.rate_hz:g}hz" if a.keep else None
-        row = measure(n, a.rate_hz, a.seconds, a.settle, a.learner, rd, profile=a.profile)
+        row = measure(n, a.rate_hz, a.seconds, a.settle, a.learner, rd, profile=a.profile,
+                      switch_interval_s=a.switch_interval)
         row["load_avg_1min_before"] = round(load, 2)
         rows.append(row)
         if not a.json:

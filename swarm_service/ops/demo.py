@@ -12,7 +12,6 @@ supervisor until SIGINT/SIGTERM, then has every drone land.
 from __future__ import annotations
 
 import json
-import math
 import random
 import signal
 import socket
@@ -55,6 +54,12 @@ def pick_ports(n_mock: int, n_zenoh: int, rng: random.Random) -> tuple[int, list
     return base, zen
 
 
+FORMATION_OFFSETS_M = (1.0, -1.0, 2.0, 0.5, -0.5, 1.5)
+"""Followers' altitude offsets from the leader, cycled: the leader flies 2-3 m, so every
+follower stays at or above 1 m whatever the swarm size (larger swarms repeat offsets; the
+vehicles hold different horizontal positions)."""
+
+
 def demo_config(n_drones: int, mock_base: int, zports: list[int], state_dir: Path,
                 learner: str, period_s: float) -> str:
     """A swarm TOML for ``n_drones`` on the mock (pure; unit-tested)."""
@@ -65,7 +70,7 @@ def demo_config(n_drones: int, mock_base: int, zports: list[int], state_dir: Pat
              f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}", "",
              "[learner]", f'kind = "{learner}"', ""]
     for i, aid in enumerate(ids):
-        off = 0.0 if i == 0 else (1.0 if i % 2 else -1.0) * math.ceil(i / 2)
+        off = 0.0 if i == 0 else FORMATION_OFFSETS_M[(i - 1) % len(FORMATION_OFFSETS_M)]
         lines += ["[[agents]]", f'id = "{aid}"', f'role = "{"leader" if i == 0 else "follower"}"',
                   f'mavlink = "tcp:127.0.0.1:{mock_base + 10 * i}"', f"sysid = {i + 1}",
                   f'zenoh_listen = ["tcp/127.0.0.1:{zports[i]}"]']

@@ -23,9 +23,19 @@ def test_demo_config_parses_with_the_one_parser(tmp_path):
     p.write_text(text)
     c = config.load(p)
     assert [a.sysid for a in c.agents] == [1, 2, 3, 4, 5]
-    assert [a.offset_m for a in c.agents] == [0.0, 1.0, -1.0, 2.0, -2.0]
+    assert [a.offset_m for a in c.agents] == [0.0, 1.0, -1.0, 2.0, 0.5]
     assert c.agent("f3").neighbours == ("leader", "f2")
     assert c.agents[3].mavlink == "tcp:127.0.0.1:25030"
+
+
+def test_demo_config_keeps_every_follower_off_the_ground_in_large_swarms(tmp_path):
+    n = 60
+    p = tmp_path / "s.toml"
+    p.write_text(demo_config(n, 20000, list(range(31001, 31001 + n)), tmp_path, "rls", 0.05))
+    c = config.load(p)
+    low = c.leader_profile.low_m
+    assert all(low + a.offset_m >= 1.0 for a in c.agents)
+    assert all(c.limits.start_altitude_m + a.offset_m >= 1.0 for a in c.agents)
 
 
 def sleeper(seconds: float, rc: int = 0) -> list[str]:
