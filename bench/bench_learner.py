@@ -77,6 +77,7 @@ def bench(repeat: int) -> dict[str, object]:
         Phi, y = build_phi(data, K0, pr.Q, pr.R)
         np.linalg.solve(Phi.T @ Phi, Phi.T @ y)
 
+    agent = _agent_learner(repeat)
     qr = _stats(_times(qr_iter, max(50, repeat // 20)))
     ne = _stats(_times(ne_iter, max(50, repeat // 20)))
     return {
@@ -92,7 +93,52 @@ def bench(repeat: int) -> dict[str, object]:
         "baseline_normal_equations_us_median": ne["median_us"],
         "qr_solver_baseline_ratio": qr["median_us"] / ne["median_us"],
         "qr_solver_shape": [data.rows, data.unknowns],
+        **agent,
     }
+
+
+def _agent_learner(repeat: int) -> dict[str, object]:
+    """The agent's default learner (``rls``: LSTD-Q policy iteration on the QR-RLS array) on
+    the agent's own problem (actuator-lag state, 20 Hz): wall time of one ``observe`` (what the
+    learner thread does per control tick), including the policy improvements it proposes."""
+    import tempfile
+    from pathlib import Path
+
+    from swarm_service import config
+    from swarm_service.agent.runner import build_problem, initial_gain, make_learner
+    from swarm_service.ops.demo import demo_config
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "swarm.toml"
+        p.write_text(demo_config(2, 20000, [31001, 31002], Path(d), "rls", 0.05))
+        cfg = config.load(p)
+    pr = build_problem(cfg)
+    lr = make_learner(cfg, pr, initial_gain(pr))
+    assert lr is not None
+    Ad, Bd = pr.discrete
+    rng = np.random.default_rng(2)
+    xi = rng.normal(size=pr.n) * 0.1
+    steps = []
+    for _ in range(max(repeat // 5, 200)):
+        u = -lr.K @ xi + 0.2 * rng.normal(size=1)
+        xn = Ad @ xi + Bd @ u + 1e-3 * rng.normal(size=pr.n)
+        steps.append((xi, u, xn))
+        xi = xn if np.linalg.norm(xn) < 5 else rng.normal(size=pr.n) * 0.1
+    proposals = 0
+    us = []
+    for a, b, c in steps:
+        t0 = time.perf_counter()
+        cand = lr.observe(a, b, c)
+        us.append((time.perf_counter() - t0) * 1e6)
+        if cand is not None:
+            proposals += 1
+            lr.accept(cand)
+    st = _stats(us)
+    return {"agent_learner_observe_us_median": st["median_us"],
+            "agent_learner_observe_us_p99": st["p99_us"],
+            "agent_learner_observe_us_mean": statistics.fmean(us),
+            "agent_learner_proposals": proposals, "agent_learner_samples": len(us),
+            "agent_learner_unknowns": int(getattr(getattr(lr, "rls", None), "n", 0) or 0)}
 
 
 def main() -> None:
@@ -115,6 +161,11 @@ def main() -> None:
           f" {r['qr_solver_flops']} flops (paper 1082)")
     print(f"  normal-equations baseline: median {r['baseline_normal_equations_us_median']:.1f} us "
           f"-> ratio {r['qr_solver_baseline_ratio']:.2f}")
+    print(f"agent learner (rls = LSTD-Q on QR-RLS, {r['agent_learner_unknowns']} unknowns) per "
+          f"sample: median {r['agent_learner_observe_us_median']:.0f} us, p99 "
+          f"{r['agent_learner_observe_us_p99']:.0f} us, mean "
+          f"{r['agent_learner_observe_us_mean']:.0f}"
+          f" us ({r['agent_learner_proposals']} policy updates in {r['agent_learner_samples']})")
 
 
 if __name__ == "__main__":

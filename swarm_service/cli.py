@@ -76,6 +76,8 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="fewer repetitions, scale up to N = 10 (about two minutes)")
     b.add_argument("--smoke", action="store_true", help=argparse.SUPPRESS)
     b.add_argument("--output", metavar="FILE", help="also write the JSON document to FILE")
+    b.add_argument("--from", dest="from_file", metavar="FILE",
+                   help="measure nothing: re-derive and print a saved --output document")
 
     rp = sub.add_parser("report", help="render the summary and plots of a run folder again")
     rp.add_argument("run_dir", metavar="RUN_DIR")
@@ -153,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.cmd == "bench":
             from swarm_service.ops.bench import bench_main
 
-            return bench_main(args.json, args.quick, args.smoke, args.output)
+            return bench_main(args.json, args.quick, args.smoke, args.output, args.from_file)
         if args.cmd == "report":
             from swarm_service.ops.report import report_main
 
