@@ -298,7 +298,8 @@ def render(doc: dict[str, Any]) -> str:
            f"{lr['qr_solver_flops']:>7} ({PAPER_QR_FLOPS})"
            f"  {lr['qr_solver_baseline_ratio']:>7.2f}x normal equations"]
     if "agent_learner_observe_us_median" in lr:
-        out.append(f"  agent learner (rls) per sample {lr['agent_learner_observe_us_median']:>9.1f} "
+        out.append(f"  agent learner (rls) per sample "
+                   f"{lr['agent_learner_observe_us_median']:>9.1f} "
                    f"{lr['agent_learner_observe_us_p99']:>9.1f}   (LSTD-Q, "
                    f"{lr['agent_learner_unknowns']} unknowns, incl. policy updates)")
     out += ["",
