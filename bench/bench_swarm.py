@@ -131,7 +131,7 @@ class SwarmRun:
 
     def __init__(self, n: int, rate_hz: float, learner: str, run_dir: Path,
                  seed: int = 1, profile: str | None = None,
-                 switch_interval_s: float | None = None) -> None:
+                 experiment: tuple[str, ...] = ()) -> None:
         self.n, self.rate_hz, self.learner, self.run_dir = n, rate_hz, learner, run_dir
         self.period = 1.0 / rate_hz
         base, zports = pick_ports(n, n, random.Random(seed * 1000 + n))
@@ -148,9 +148,9 @@ class SwarmRun:
             argv = agent_argv(self.cfg_path, aid, run_dir / "agents" / f"{aid}.jsonl")
             if aid == profile:  # the main (control-loop) thread under cProfile
                 argv[1:1] = ["-m", "cProfile", "-o", str(run_dir / f"{aid}.prof")]
-            elif switch_interval_s is not None:  # experiment: the GIL hand-over interval
-                argv[1:3] = ["-c", f"import sys; sys.setswitchinterval({switch_interval_s}); "
-                             "from swarm_service.cli import main; sys.exit(main(sys.argv[1:]))"]
+            elif experiment:  # bench/agent_experiment.py applies a proposed change
+                argv[1:3] = [str(Path(__file__).with_name("agent_experiment.py")), *experiment,
+                             "--"]
             self.sup.add(aid, argv, run_dir / "agents" / f"{aid}.log")
 
     def pids(self) -> dict[str, int]:
@@ -191,11 +191,11 @@ class SwarmRun:
 def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
             learner: str = "rls", run_dir: Path | None = None, seed: int = 1,
             profile: str | None = None,
-            switch_interval_s: float | None = None) -> dict[str, Any]:
+            experiment: tuple[str, ...] = ()) -> dict[str, Any]:
     own_tmp = run_dir is None
     if run_dir is None:  # removed after a successful run, kept (named in the error) otherwise
         run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
-    run = SwarmRun(n, rate_hz, learner, run_dir, seed, profile, switch_interval_s)
+    run = SwarmRun(n, rate_hz, learner, run_dir, seed, profile, experiment)
     try:
         startup_s = run.start_and_wait_airborne(60.0 + 3.0 * n)
         time.sleep(settle_s)
@@ -261,7 +261,7 @@ def measure(n: int, rate_hz: float, seconds: float, settle_s: float = 3.0,
                     ages += [float(v) for v in (r.get("neighbour_age_s") or {}).values()]
     due = ticks + skipped
     out: dict[str, Any] = {
-        "n": n, "rate_hz": rate_hz, "learner": learner, "switch_interval_s": switch_interval_s,
+        "n": n, "rate_hz": rate_hz, "learner": learner, "experiment": " ".join(experiment),
         "window_s": round(wall, 2),
         "startup_s": round(startup_s, 1),
         "miss_rate": (overruns + skipped + learner_misses) / due if due else math.nan,
@@ -305,9 +305,9 @@ def main(argv: list[str] | None = None) -> int:
                                                          "fixed"))
     ap.add_argument("--keep", metavar="DIR", help="keep the run folders under DIR")
     ap.add_argument("--json", action="store_true", help="print only the JSON document")
-    ap.add_argument("--switch-interval", type=float, metavar="S",
-                    help="experiment: run every agent with sys.setswitchinterval(S) (default "
-                         "Python's 0.005)")
+    ap.add_argument("--experiment", default="", metavar="OPTS",
+                    help="start every agent through bench/agent_experiment.py with these "
+                         "options, e.g. '--neighbour-states' or '--switch-interval 0.0005'")
     ap.add_argument("--profile", metavar="AGENT", help="run AGENT (e.g. f1) under cProfile; the "
                     "profile goes to <run folder>/AGENT.prof (use with --keep)")
     a = ap.parse_args(argv)
@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()[0]
         rd = Path(a.keep) / f"n{n}-{a.rate_hz:g}hz" if a.keep else None
         row = measure(n, a.rate_hz, a.seconds, a.settle, a.learner, rd, profile=a.profile,
-                      switch_interval_s=a.switch_interval)
+                      experiment=tuple(a.experiment.split()))
         row["load_avg_1min_before"] = round(load, 2)
         rows.append(row)
         if not a.json:
