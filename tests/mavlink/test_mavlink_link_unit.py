@@ -340,3 +340,18 @@ def test_endpoint_is_parsed_once_and_kept_typed() -> None:
     with _link(ap) as link:
         assert link.endpoint == parse_endpoint("tcp:127.0.0.1:5760")
         assert isinstance(link.endpoint, Endpoint)
+
+
+def test_position_to_setpoint_latency_is_measured_once_per_new_position() -> None:
+    ap = FakeAutopilot(FakeClock())
+    ap.heartbeat()
+    ap.emit(dialect.MAVLink_local_position_ned_message(5, 0, 0, -1.5, 0, 0, -0.2))
+    with _link(ap) as link:
+        link.drain()
+        ap.clock.now += 0.0007  # the tick computes
+        assert link.send_accel_setpoint(0.0, 0.0, 0.5)
+        ap.clock.now += 0.01
+        assert link.send_accel_setpoint(0.0, 0.0, 0.5)  # no new position: not a sample
+        assert len(link.position_to_setpoint_s) == 1
+        sent, latency = link.position_to_setpoint_s[0]
+        assert latency == pytest.approx(0.0007) and sent == pytest.approx(ap.clock.now - 0.01)
