@@ -80,7 +80,7 @@ def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
 def initial_gain(pr: Problem) -> Array:
     """``K_0``: stabilising and deliberately conservative (LQR with Q/10, R·10)."""
     Ad, Bd = pr.discrete
-    return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0).K
+    return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0, method="doubling").K
 
 
 def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
@@ -156,7 +156,7 @@ class Agent:
         self.health = Health()
         self.loop = FixedRateLoop(cfg.timing.period_s, clock, time.sleep)
         self._stop_requested = threading.Event()
-        nominal = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd)
+        nominal = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd, method="doubling")
         self.K_star, self.P_star = nominal.K, nominal.P
         self.follower: FollowerController | None = None
         self.leader: LeaderController | None = None
@@ -407,7 +407,12 @@ class Agent:
     def _fly(self, link: Any, bus: Any) -> None:
         self._link, self._bus = link, bus
         self._tick_count = 0
-        self.loop.run(self._tick)
+        try:
+            self.loop.run(self._tick)
+        finally:  # per-tick timings for bench/ (one record per flight)
+            self.log.write("timing", period_s=self.cfg.timing.period_s, **self.loop.stats.record(),
+                           position_to_setpoint_s=[[round(a, 6), round(b, 7)] for a, b
+                                                   in link.position_to_setpoint_s])
 
     def _neighbour_states(self, now_wall: float) -> tuple[list[tuple[float, Array]], int | None,
                                                            dict[str, float]]:
@@ -612,6 +617,7 @@ class Agent:
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
+                           neighbour_age_s=ages,
                            K=(self.follower.K.ravel().tolist() if self.follower else []),
                            **self._counters())
         if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:
