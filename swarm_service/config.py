@@ -635,6 +635,19 @@ def load(path: str | Path) -> SwarmConfig:
     return parse(data, str(p))
 
 
+def state_sources(cfg: SwarmConfig, agent_id: str) -> tuple[str, ...]:
+    """Every agent whose state ``agent_id`` ever reads: its neighbours in any topology phase
+    and the leader (formation error).  The agent subscribes to these only, so that a swarm's
+    Zenoh traffic per agent grows with its neighbourhood, not with the swarm."""
+    if cfg.topology.kind == "static":
+        nbs = set(cfg.agent(agent_id).neighbours)
+    else:
+        nbs = {ta for ph in cfg.topology.phases for li, ta in ph.edges if li == agent_id}
+    nbs.add(cfg.leader.id)
+    nbs.discard(agent_id)
+    return tuple(sorted(nbs))
+
+
 def neighbours_at(cfg: SwarmConfig, agent_id: str, t_s: float) -> tuple[str, ...]:
     """Who ``agent_id`` listens to at time ``t_s`` (wall-clock seconds for switching)."""
     if cfg.topology.kind == "static":

@@ -39,7 +39,7 @@ from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
 from swarm_service.agent.runlog import RunLog
-from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at
+from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_sources
 from swarm_service.control.estimator import VerticalKalman
 from swarm_service.control.guard import GuardLimits
 from swarm_service.control.hdp import (
@@ -249,6 +249,7 @@ class Agent:
         members = [a.id for a in cfg.agents]
         signing = signing_config(cfg, me, self.state_dir)  # a bad key file: error before flying
         with AgentBus(self._bus_config(), swarm=cfg.name, agent_id=me.id,
+                      state_sources=state_sources(cfg, me.id),
                       members=members) as bus:
             self.progress(f"{me.id}: zenoh session open, liveliness token declared")
             accel = AccelLimits(max(lim.horizontal_accel_mps2, 0.01), lim.accel_up_mps2,
@@ -528,6 +529,12 @@ class Agent:
                     self.follower.resume(meas)
                 self.log.write("resume_control", altitude_m=meas.altitude_m,
                                autopilot_mode=hb.mode_name if hb else None)
+            if (before == Mode.LEADER_HOLD and mode == Mode.NOMINAL and nb
+                    and self.follower is not None):
+                # the leader moved while we held: start the observer at the neighbours' fresh
+                # estimate (a clean step of the formation point) instead of letting it chase
+                # from the frozen one
+                self.follower.reset_observer(np.mean([z for _, z in nb], axis=0))
         if mode == Mode.LEADER_LAND:
             self.request_stop("leader lost")
             return

@@ -519,6 +519,7 @@ class AgentBus(_BusBase):
         wall_clock: Clock = time.time,
         restart_silence_s: float | None = None,
         command_queue_len: int = 16,
+        state_sources: Iterable[str] | None = None,
     ) -> None:
         member_list = list(members)
         super().__init__(
@@ -534,6 +535,11 @@ class AgentBus(_BusBase):
         if self.self_id not in self.inbox.members:
             raise ConfigError(f"agent {agent_id!r} is not in the swarm's members {member_list}")
         self.agent_id = self.self_id
+        self.state_sources = None if state_sources is None else tuple(state_sources)
+        """Whose states to receive (None: every member's); each must be a member."""
+        for s in self.state_sources or ():
+            if s not in self.inbox.members:
+                raise ConfigError(f"state source {s!r} is not in the swarm's members")
         self._commands: deque[Message[Command]] = deque()
         self._command_queue_len = command_queue_len
         self._cmd_lock = threading.Lock()
@@ -550,7 +556,11 @@ class AgentBus(_BusBase):
         self._state_pub = self._publisher(session, k.key(me, Channel.STATE), express=True)
         self._telemetry_pub = self._publisher(session, k.key(me, Channel.TELEMETRY), False)
         self._gain_pub = self._publisher(session, k.key(me, Channel.GAIN), False)
-        self._subscribe(session, k.all_of(Channel.STATE), None)
+        if self.state_sources is None:
+            self._subscribe(session, k.all_of(Channel.STATE), None)
+        else:
+            for src in self.state_sources:
+                self._subscribe(session, k.key(src, Channel.STATE), None)
         self._subscribe(session, k.key(me, Channel.CMD), self._on_command)
         self._declare_common(session)
 

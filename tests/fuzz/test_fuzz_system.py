@@ -202,6 +202,7 @@ class ZenohFuzzer:
     def round(self, i: int) -> None:
         rng = self.rng
         lead, f1, cmd = "swarm/t/leader/state", "swarm/t/f1/state", "swarm/t/f1/cmd"
+        lcmd = "swarm/t/leader/cmd"
         seq = int(time.time() * 1e6) + 10**9  # far ahead: only rules other than seq may drop
         nan = rng.choice((math.nan, math.inf, -math.inf))
         items = [
@@ -222,6 +223,9 @@ class ZenohFuzzer:
             (cmd, _raw(b"operator", seq, kind=4, body=b'{"command":"fly-away","args":{}}')),
             (cmd, _raw(b"mallory", seq, kind=4, body=b'{"command":"land","args":{}}')),
             (cmd, _raw(b"operator", seq, kind=4, body=b'{"command":"land","args":{"x":NaN}}')),
+            (lcmd, rng.randbytes(rng.randrange(0, 80))),
+            (lcmd, _raw(b"mallory", seq, kind=4, body=b'{"command":"land","args":{}}')),
+            (lcmd, _raw(b"operator", seq, kind=4, body=b'{"command":"fly-away","args":{}}')),
         ]
         with self._cap_lock:
             old = list(self.captured)
@@ -368,8 +372,11 @@ def test_agents_under_mavlink_and_zenoh_fuzz_keep_rate_count_drops_and_keep_thei
                 assert fuzzer.error is None and proxy.error is None, (fuzzer.error, proxy.error)
                 time.sleep(1.5)  # let the last injected bytes and samples be counted
                 end = {aid: _telemetry(w, aid) for aid in agents}
-            sent_to_f1 = sum(fuzzer.sent.values())  # f1 subscribes to every key we used
-            sent_to_leader = sum(n for k, n in fuzzer.sent.items() if k.endswith("/state"))
+            # each agent subscribes to the states it reads (f1: the leader's) and its own
+            # command key; what goes to f1's own state key reaches no one
+            sent_to_f1 = sum(n for k, n in fuzzer.sent.items()
+                             if k in ("swarm/t/leader/state", "swarm/t/f1/cmd"))
+            sent_to_leader = fuzzer.sent.get("swarm/t/leader/cmd", 0)
             fuzzer.close()
             fuzzer = None
 

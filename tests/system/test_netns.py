@@ -282,7 +282,9 @@ def test_swarm_over_namespaced_hosts_holds_formation_detects_a_cut_link_and_reco
     assert max(before.values()) <= FORMATION_RMS_M
     assert during_f1 <= FORMATION_RMS_M  # the rest of the swarm is unaffected
     assert leave["t"] - t_cut <= LEASE_S + 1.5  # liveliness gone within about one lease
-    assert 2.5 <= hold["t"] - t_cut <= 4.5  # leader lost after leader_lost_s = 3 s
+    # the leader's liveliness token goes with the lease, and the follower holds at once
+    # (without liveliness it would be leader_lost_s = 3 s of stale states)
+    assert hold["t"] - t_cut <= LEASE_S + 1.5
     assert max(held) - min(held) < 0.3  # holding its formation altitude meanwhile
     # reconnect_max_s = 1 s: back within about a second, failsafe clear_s = 1 s later
     assert rejoin["t"] - t_back <= 3.0 and t_nominal - t_back <= 4.5
