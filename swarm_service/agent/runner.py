@@ -271,6 +271,7 @@ class Agent:
                 if ver is not None:
                     self.log.write("autopilot", version=ver.flight_sw_version_text,
                                    capabilities=list(ver.capability_names))
+                self._check_guid_timeout(link, hb)
                 pos_hz = min(50.0, max(25.0, 2.0 / cfg.timing.period_s))
                 from swarm_service.mavlink.telemetry import (
                     MSG_ID_ATTITUDE,
@@ -324,6 +325,18 @@ class Agent:
         return 0
 
     # ------------------------------------------------------------------ setup
+
+    def _check_guid_timeout(self, link: Any, hb: Any) -> None:
+        """ArduPilot flies the last acceleration target until GUID_TIMEOUT when our link
+        dies; say so when it is longer than 1 s (measured: 3 s put a drone 1.2 m off)."""
+        if hb.is_px4:
+            return
+        v = link.read_param("GUID_TIMEOUT", timeout_s=0.5, attempts=4)
+        self.log.write("autopilot_param", name="GUID_TIMEOUT", value=v)
+        if v is not None and v > 1.0:
+            self.progress(f"{self.me.id}: warning: GUID_TIMEOUT is {v:g} s; if this link dies "
+                          f"the vehicle flies its last acceleration target for that long "
+                          "(1 s is recommended for swarms)")
 
     def _airborne_already(self, link: Any) -> Any:
         """The current position if the vehicle is armed, in GUIDED and above the minimum

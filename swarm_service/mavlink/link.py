@@ -61,6 +61,7 @@ from swarm_service.mavlink.telemetry import (
     EkfStatus,
     Heartbeat,
     LocalPosition,
+    ParamValue,
     StatusText,
     SysStatus,
     Telemetry,
@@ -627,6 +628,21 @@ class VehicleLink:
             if isinstance(got, AutopilotVersion):
                 return got
         return self.autopilot_version
+
+    def read_param(self, name: str, timeout_s: float = 1.0, attempts: int = 2) -> float | None:
+        """One parameter by name (PARAM_REQUEST_READ → PARAM_VALUE); ``None`` if the
+        autopilot does not answer (or has no such parameter) within the attempts."""
+        self._check_open()
+        if not name or len(name) > 16 or not name.isascii():
+            raise ValueError(f"parameter name must be 1-16 ASCII characters, got {name!r}")
+        for _ in range(max(1, attempts)):
+            self._send(self._enc.param_request_read_encode(
+                self.sysid, self.target_component, name.encode(), -1))
+            got = self._wait_for(lambda t: isinstance(t, ParamValue) and t.name == name,
+                                 self._clock() + timeout_s)
+            if isinstance(got, ParamValue) and math.isfinite(got.value):
+                return float(got.value)
+        return None
 
     def set_message_interval(self, msg_id: int, rate_hz: float) -> CommandAck:
         """SET_MESSAGE_INTERVAL for ``msg_id``; raises like :meth:`command_long`."""

@@ -351,3 +351,12 @@ def test_mock_restart_on_the_same_port_is_survived_by_reconnect(tmp_path: Path) 
         with run_mock(tmp_path, 1, base):
             hb = link.reconnect(timeout_s=10.0)
             assert hb.sysid == 1 and not hb.armed
+
+
+def test_read_param_returns_the_autopilots_value_or_none(mock: Mock) -> None:
+    with _link(mock.port(0), sysid=1) as link:
+        link.wait_heartbeat(1, timeout_s=5.0)
+        assert link.read_param("GUID_TIMEOUT") == pytest.approx(3.0)  # ArduCopter's default
+        assert link.read_param("NO_SUCH_PARAM", timeout_s=0.3) is None
+        with pytest.raises(ValueError):
+            link.read_param("X" * 17)

@@ -31,8 +31,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
 FORMATION_BOUND_M = 0.05
 """Formation error bound of the fault-free flight (also "back in formation")."""
-RECOVERY_BOUND_M = 0.075
-"""Formation RMS in the first seconds after a recovery (3-8 s after it; measured 2-5 cm)."""
+RECOVERY_S = 10.0
+"""After a recovery, back in formation (within FORMATION_BOUND_M for 3 s) within this long.
+The step to make depends on how far the leader moved meanwhile (up to ~0.9 m in 9 s of its
+profile), so a fixed-window RMS would measure the leader's profile as much as the agent."""
 
 
 class Swarm:
@@ -226,6 +228,17 @@ def peak_error(recs: list[dict], t0: float, t1: float) -> float:
     return max(e) if e else float("nan")
 
 
+def back_in_formation(recs: list[dict], t0: float) -> float | None:
+    """Seconds from ``t0`` until the formation error's RMS over the next 3 s (30 run-log
+    samples at 10 Hz) is within FORMATION_BOUND_M; None if it never is."""
+    tel = [r for r in telemetry(recs, t0) if r["formation_error_m"] is not None]
+    for i, r in enumerate(tel):
+        win = [x["formation_error_m"] for x in tel[i:i + 30]]
+        if len(win) == 30 and float(np.sqrt(np.mean(np.square(win)))) <= FORMATION_BOUND_M:
+            return round(float(r["t"] - t0), 2)
+    return None
+
+
 def first(recs: list[dict], after: float, **match: object) -> dict:
     for r in recs:
         if r["t"] >= after and all(r.get(k) == v for k, v in match.items()):
@@ -274,15 +287,17 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
     cut_leader.cut.clear()
     cut_f1.cut.clear()
     t_back = time.time()
-    deadline = time.monotonic() + 25
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         fs = [r for r in sw.recs("f2") if r["type"] == "failsafe" and r["t"] > t_back]
-        if fs and fs[-1]["mode"] == "NOMINAL" and time.time() - fs[-1]["t"] > 8.0:
+        if fs and fs[-1]["mode"] == "NOMINAL" and time.time() - fs[-1]["t"] > 14.0:
             break
         time.sleep(0.5)
     sw.stop()
     f1, f2 = sw.recs("f1"), sw.recs("f2")
 
+    assert next(r for r in f1 if r["type"] == "autopilot_param")["value"] == pytest.approx(1.0)
+    assert "GUID_TIMEOUT is" not in (tmp_path / "f1.log").read_text()  # 1 s: no warning
     lost = first(f1, t_drop - 0.5, type="failsafe", mode="LINK_LOST")
     resumed = first(f1, lost["t"], type="resume_control")
     detect, outage = lost["t"] - t_drop, resumed["t"] - t_drop
@@ -292,12 +307,14 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
     # between the link coming back and the next HEARTBEAT the agent waits, passive
     assert link_ok["t"] <= resumed["t"]
     after = rms_error(f1, resumed["t"] + 3.0, resumed["t"] + 8.0)
+    back = back_in_formation(f1, resumed["t"])
     print(f"link drop: f1 detected after {detect:.2f} s, resumed control {outage:.2f} s after "
           f"the drop began; peak error {peak_error(f1, t_drop, resumed['t'] + 3) * 100:.1f} cm,"
-          f" RMS {after * 100:.2f} cm from 3 s to 8 s after resuming")
+          f" back in formation {back} s after resuming, RMS {after * 100:.2f} cm from 3 s to "
+          "8 s after")
     assert 0.0 < detect <= 1.5
     assert 3.0 <= outage <= 5.0  # the 3 s drop, then a fresh HEARTBEAT to re-read the mode
-    assert after <= RECOVERY_BOUND_M
+    assert back is not None and back <= RECOVERY_S
     K_after = gain_in_use(f1, resumed["t"] + 0.5)
     later = [g["new_K"] for g in accepted_gains(f1) if t_drop <= g["t"] <= resumed["t"] + 0.5]
     assert K_after == K_before or K_after in later, "the gain in use was lost over the outage"
@@ -308,14 +325,15 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
     nominal = first(f2, t_back, type="failsafe", mode="NOMINAL")
     alts = [r["altitude_m"] for r in telemetry(f2, hold["t"], nominal["t"])]
     after2 = rms_error(f2, nominal["t"] + 3.0, nominal["t"] + 8.0)
+    back2 = back_in_formation(f2, nominal["t"])
     print(f"partition: f2 held {hold['t'] - t_cut:.2f} s after the cut (lease 1 s), back to "
           f"NOMINAL {nominal['t'] - t_back:.2f} s after the links returned; altitude span "
-          f"while holding {(max(alts) - min(alts)) * 100:.1f} cm; RMS {after2 * 100:.2f} cm "
-          "from 3 s to 8 s after")
+          f"while holding {(max(alts) - min(alts)) * 100:.1f} cm; back in formation {back2} s "
+          f"after NOMINAL, RMS {after2 * 100:.2f} cm from 3 s to 8 s after")
     assert hold["t"] - t_cut <= 2.5
     assert nominal["t"] - t_back <= 10.0
     assert max(alts) - min(alts) < 0.3
-    assert after2 <= RECOVERY_BOUND_M
+    assert back2 is not None and back2 <= RECOVERY_S
     assert not [r for r in f2 if r["type"] == "land" and r["t"] < t_back + 5]  # never landed
     for aid in ("f1", "f2"):
         assert {"gain", "stop"} <= {r["type"] for r in sw.recs(aid)}
@@ -402,15 +420,21 @@ def test_kill_9_follower_is_restarted_by_the_supervisor_and_resumes_its_gain(
     first_K = telemetry(r, takeover["t"])[0]["K"]
     np.testing.assert_allclose(first_K, stored, rtol=1e-12)
     after = rms_error(r, takeover["t"] + 6.0, takeover["t"] + 16.0)
+    back = back_in_formation(r, takeover["t"])
     gap = peak_error(r, takeover["t"], takeover["t"] + 6.0)
     print(f"kill -9 {who}: restarted {start['t'] - t_kill:.2f} s after the kill, back in "
           f"control (takeover at {takeover['altitude_m']:.2f} m) after "
           f"{takeover['t'] - t_kill:.2f} s with the stored gain (generation "
-          f"{resume['generation']}); peak error {gap * 100:.1f} cm in the first 6 s, RMS "
-          f"{after * 100:.2f} cm from 6 s to 16 s after")
+          f"{resume['generation']}); peak error {gap * 100:.1f} cm in the first 6 s, back in "
+          f"formation {back} s after the takeover, RMS {after * 100:.2f} cm from 6 s to 16 s "
+          "after")
     assert takeover["t"] - t_kill <= 20.0
-    assert after <= RECOVERY_BOUND_M
+    assert back is not None and back <= RECOVERY_S
     assert "restart" in (tmp_path / "launch.log").read_text().lower()
+    # the mock's default GUID_TIMEOUT (3 s) was read from the autopilot and warned about
+    param = next(x for x in r if x["type"] == "autopilot_param")
+    assert param["name"] == "GUID_TIMEOUT" and param["value"] == pytest.approx(3.0)
+    assert "GUID_TIMEOUT is 3 s" in (logs / f"{who}.log").read_text()
 
 
 def test_a_30_percent_payload_drop_is_taken_out_and_the_learner_reports_what_it_did(
