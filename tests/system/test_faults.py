@@ -443,12 +443,12 @@ def test_a_30_percent_payload_drop_is_taken_out_and_the_learner_reports_what_it_
     its nominal mass, so for the agent the vehicle suddenly climbs harder (b x 1.43) and is
     pushed up by a constant 4.2 m/s^2 that the internal model has to take out.
 
-    What the agent does about it, measured: the integrators take the disturbance out within
-    seconds; the critic, fed data from before and after the change, leaves its trust region,
-    so learning freezes on the last accepted gain and restarts with a fresh critic 10 s later
-    (up to three times).  The restarted critic has not yet yielded a candidate that passes
-    the guard within 45 s (see the README's limits); the test pins down that nothing unsafe
-    happens meanwhile."""
+    What the agent does about it, measured: the integrators take the disturbance out (within
+    3-34 s, depending on the gain learned before); the critic, fed data from before and after
+    the change, leaves its trust region, so learning freezes on the last accepted gain and
+    restarts with a fresh critic 10 s later (up to three times).  The restarted critic rarely
+    yields a candidate that passes the guard within 35 s (once in five runs; see the README's
+    limits); the test pins down that nothing unsafe happens meanwhile."""
     sw = Swarm(tmp_path, procs, seed=7).start()
     sw.wait_flown(35.0)
     t_change = set_vehicle_param(sw.gcs_port("f1"), 2, "SIM_MASS_PCT", -30.0)
