@@ -185,7 +185,9 @@ def test_agent_bus_config_in_client_mode_without_security_is_plain(tmp_path: Pat
     assert bus.effective_listen() == ()
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze")
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                    reason="systemd-analyze (package systemd) is not installed; the units' "
+                           "keys are still checked by the tests above")
 def test_systemd_units_verify(tmp_path: Path) -> None:
     """``systemd-analyze verify`` on copies whose ExecStart points at an existing binary (the
     real path, /opt/swarm/venv/bin/swarm, exists only on an installed host)."""
