@@ -66,6 +66,9 @@ def _build_parser() -> argparse.ArgumentParser:
     la.add_argument("--run-dir", metavar="DIR", help="where logs go (default runs/<name>-<time>)")
     la.add_argument("--agent-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for every agent (repeatable)")
+    la.add_argument("--mock-param", action="append", default=[], metavar="[I:]NAME=V",
+                    help="with --with-mock: set a mock parameter at start (repeatable), e.g. "
+                         "SIM_LOSS_PCT=20 or 1:SIM_MASS_PCT=-30; GUID_TIMEOUT=1 is preset")
 
     from swarm_service.ops import router
 
@@ -155,7 +158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from swarm_service.ops.demo import run_launch
 
             return run_launch(args.config, args.with_mock,
-                              Path(args.run_dir) if args.run_dir else None, args.agent_arg)
+                              Path(args.run_dir) if args.run_dir else None, args.agent_arg,
+                              args.mock_param)
         if args.cmd == "bench":
             from swarm_service.ops.bench import bench_main
 

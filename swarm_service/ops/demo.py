@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 from swarm_service.agent.runlog import _clean, read_records
 from swarm_service.errors import ConfigError
 from swarm_service.ops.report import merge_events, render, summarise, write_plots
-from swarm_service.ops.supervisor import Supervisor, agent_argv, mock_argv
+from swarm_service.ops.supervisor import MOCK_SWARM_PARAMS, Supervisor, agent_argv, mock_argv
 
 if TYPE_CHECKING:
     from swarm_service.config import SwarmConfig
@@ -244,13 +244,35 @@ def mock_signing_args(cfg: SwarmConfig) -> list[str]:
     return ["--signing-key-file", str(files.pop())]
 
 
+def check_mock_params(specs: list[str], instances: int | None = None) -> list[str]:
+    """``--mock-param`` values checked here, with sitl-mock's own parser, so that a typo is a
+    clear error before anything starts (not a mock that dies under the supervisor)."""
+    import argparse
+
+    from sitl_mock.cli import parse_param
+
+    for spec in specs:
+        try:
+            inst, _, _ = parse_param(spec)
+        except argparse.ArgumentTypeError as e:
+            raise ConfigError(str(e).replace("--param", "--mock-param")) from None
+        if inst is not None and instances is not None and inst >= instances:
+            raise ConfigError(f"--mock-param {spec!r}: instance {inst} does not exist "
+                              f"(the mock has {instances} vehicles, 0-{instances - 1})")
+    return specs
+
+
 def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
-               extra_agent_args: list[str]) -> int:
+               extra_agent_args: list[str], mock_params: list[str] | None = None) -> int:
     """``swarm launch``: supervise the config's agents until SIGINT/SIGTERM."""
     from swarm_service import config
     from swarm_service.mavlink.endpoints import EndpointKind, parse_endpoint
 
     cfg = config.load(config_path)
+    mock_params = mock_params or []
+    if mock_params and not with_mock:
+        raise ConfigError("--mock-param needs --with-mock")
+    check_mock_params(mock_params, len(cfg.agents))
     run_dir = (run_dir or Path("runs") / time.strftime(f"{cfg.name}-%Y%m%d-%H%M%S")).resolve()
     (run_dir / "agents").mkdir(parents=True, exist_ok=True)
     (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
@@ -276,7 +298,8 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
                                           "sysids consecutive, like sitl-mock serves them")
                 sup.add("sitl-mock", mock_argv(len(ports), base, sys0,
                                                state_dir=run_dir / "mock-state",
-                                               extra=mock_signing_args(cfg)),
+                                               extra=mock_signing_args(cfg),
+                                               params=[*MOCK_SWARM_PARAMS, *mock_params]),
                         run_dir / "mock.log", kind="mock")
             for a in cfg.agents:
                 sup.add(a.id, agent_argv(config_path, a.id, run_dir / "agents" / f"{a.id}.jsonl",

@@ -34,11 +34,23 @@ def agent_argv(config_path: str | Path, agent_id: str, log_path: str | Path,
             "--id", agent_id, "--log", str(log_path), *extra]
 
 
+MOCK_SWARM_PARAMS: tuple[str, ...] = ("GUID_TIMEOUT=1",)
+"""Parameters ``swarm demo`` and ``swarm launch --with-mock`` give the mock: what
+deploy/README.md asks of a real ArduCopter in a swarm.  With ArduPilot's default
+GUID_TIMEOUT of 3 s, a vehicle whose agent dies keeps flying the last acceleration target for
+3 s (seen: a follower killed while commanding -0.7 m/s² came down from 1.6 m before its
+restarted agent could take over)."""
+
+
 def mock_argv(instances: int, base_port: int, sysid_base: int = 1, ready_delay_s: float = 2.0,
               seed: int | None = None, state_dir: str | Path | None = None,
-              extra: Sequence[str] = ()) -> list[str]:
+              extra: Sequence[str] = (), params: Sequence[str] = MOCK_SWARM_PARAMS) -> list[str]:
+    """``sitl-mock`` command line; ``params`` are ``[I:]NAME=V`` set at start (later ones
+    win, so a caller's own values go after the defaults)."""
     argv = [sys.executable, "-m", "sitl_mock", "--instances", str(instances), "--base-port",
             str(base_port), "--sysid-base", str(sysid_base), "--ready-delay", str(ready_delay_s)]
+    for p in params:
+        argv += ["--param", p]
     if seed is not None:
         argv += ["--seed", str(seed)]
     if state_dir is not None:

@@ -1,3 +1,5 @@
+import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -5,8 +7,15 @@ from pathlib import Path
 import pytest
 
 from swarm_service import config
-from swarm_service.ops.demo import demo_config
-from swarm_service.ops.supervisor import LaunchError, Supervisor, agent_argv, mock_argv
+from swarm_service.errors import ConfigError
+from swarm_service.ops.demo import check_mock_params, demo_config
+from swarm_service.ops.supervisor import (
+    MOCK_SWARM_PARAMS,
+    LaunchError,
+    Supervisor,
+    agent_argv,
+    mock_argv,
+)
 
 
 def test_argv_builders_are_pure_and_complete():
@@ -80,3 +89,37 @@ def test_stop_escalates_terminate_to_kill(tmp_path):
     assert sup.child("stubborn").proc.returncode == -9
     assert any("killing it" in m for m in messages)
     assert Path(tmp_path / "s.log").read_text().startswith("up")
+
+
+def test_the_mock_gets_the_swarm_guid_timeout_and_callers_params_after_it():
+    m = mock_argv(2, 25000)
+    assert m[m.index("--param") + 1] == "GUID_TIMEOUT=1"
+    m = mock_argv(2, 25000, params=[*MOCK_SWARM_PARAMS, "GUID_TIMEOUT=3", "1:SIM_MASS_PCT=-30"])
+    given = [m[i + 1] for i, a in enumerate(m) if a == "--param"]
+    assert given == ["GUID_TIMEOUT=1", "GUID_TIMEOUT=3", "1:SIM_MASS_PCT=-30"]  # later wins
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("GUID_TIMEOUT", "[I:]NAME=VALUE"),
+    ("NO_SUCH=1", "unknown parameter"),
+    ("GUID_TIMEOUT=abc", "not a number"),
+    ("GUID_TIMEOUT=nan", "finite"),
+    ("3:SIM_MASS_PCT=-30", "instance 3 does not exist"),
+])
+def test_bad_mock_params_are_config_errors_before_anything_starts(spec, words):
+    with pytest.raises(ConfigError, match=re.escape(words)) as e:
+        check_mock_params([spec], instances=3)
+    assert "--mock-param" in str(e.value) or "instance" in str(e.value)
+
+
+def test_launch_refuses_mock_params_without_the_mock(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(demo_config(3, 25000, [31001, 31002, 31003], tmp_path, "rls", 0.05))
+    r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "launch", str(p),
+                        "--mock-param", "GUID_TIMEOUT=1", "--run-dir", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--mock-param needs --with-mock" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "launch", str(p),
+                        "--with-mock", "--mock-param", "GUID_TIMEOUT=x", "--run-dir",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--mock-param GUID_TIMEOUT: not a number" in r.stderr, r.stderr

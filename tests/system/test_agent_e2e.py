@@ -123,6 +123,10 @@ def test_three_agents_learn_hold_formation_land_and_resume_the_stored_gain(tmp_p
     assert learned >= 1, "no follower accepted a gain update"
     for aid in ("f1", "f2"):
         recs = logs[aid]
+        # this mock runs ArduCopter's default GUID_TIMEOUT: read from the autopilot, warned about
+        param = next(r for r in recs if r["type"] == "autopilot_param")
+        assert param["name"] == "GUID_TIMEOUT" and param["value"] == pytest.approx(3.0)
+        assert "warning: GUID_TIMEOUT is 3 s" in (tmp_path / f"{aid}.log").read_text()
         assert {"start", "telemetry", "land", "stop"} <= {r["type"] for r in recs}
         land = next(r for r in recs if r["type"] == "land")
         assert land["reason"] == ("land command from operator" if aid == "f2" else "SIGTERM")

@@ -397,6 +397,17 @@ def test_kill_9_follower_is_restarted_by_the_supervisor_and_resumes_its_gain(
                     and telemetry(recs(a)) and telemetry(recs(a))[-1]["t_s"] > 20), None)
         time.sleep(0.5)
     time.sleep(2.0)
+    # Kill it while it is not commanding a descent near the ground: the vehicle flies the
+    # last acceleration target until GUID_TIMEOUT (1 s here) whatever any agent does, and a
+    # descent then can put it on the ground before the restarted agent is up (that was seen
+    # with 3 s; the agent then takes off again, which is not what this test is about).
+    deadline = time.monotonic() + 30
+    while True:
+        last = telemetry(recs(who))[-1]
+        if last["altitude_m"] >= 1.2 and last["a_up_mps2"] >= -0.2:
+            break
+        assert time.monotonic() < deadline, "never a calm moment to kill the follower"
+        time.sleep(0.05)
     pid = _agent_pid(cfg, who)
     assert pid is not None
     stored = accepted_gains(recs(who))[-1]["new_K"]
@@ -431,10 +442,11 @@ def test_kill_9_follower_is_restarted_by_the_supervisor_and_resumes_its_gain(
     assert takeover["t"] - t_kill <= 20.0
     assert back is not None and back <= RECOVERY_S
     assert "restart" in (tmp_path / "launch.log").read_text().lower()
-    # the mock's default GUID_TIMEOUT (3 s) was read from the autopilot and warned about
+    # `swarm launch --with-mock` gives the mock the swarm setting GUID_TIMEOUT = 1 s, and the
+    # agent read it from the autopilot (so no warning)
     param = next(x for x in r if x["type"] == "autopilot_param")
-    assert param["name"] == "GUID_TIMEOUT" and param["value"] == pytest.approx(3.0)
-    assert "GUID_TIMEOUT is 3 s" in (logs / f"{who}.log").read_text()
+    assert param["name"] == "GUID_TIMEOUT" and param["value"] == pytest.approx(1.0)
+    assert "warning: GUID_TIMEOUT" not in (logs / f"{who}.log").read_text()
 
 
 def test_a_30_percent_payload_drop_is_taken_out_and_the_learner_reports_what_it_did(
