@@ -107,6 +107,8 @@ class LearnerConfig:
     warmup_samples: int = 100
     min_samples_per_policy: int = 40
     window_samples: int = 1000
+    """Not used by ``rls`` any more (its critic keeps its whole history, weighted by ``mu``);
+    still accepted so that older configs load."""
     deadline_s: float | None = None
     """Budget of one learner step [s]; default half the control period."""
     exploration_u: float = 0.2
@@ -120,14 +122,24 @@ class LearnerConfig:
     reference_radius: float = 0.5
     """Candidates farther than this (relative) from the nominal Riccati gain are rejected."""
     linear_features: bool = True
+    """Give the LSTD-Q critic linear features too (unbiased under constant disturbances)."""
+    exogenous: bool = True
+    """Give the LSTD-Q critic the formation point's climb rate as an extra state (drag and
+    other real-vehicle terms act on it; without it the critic is biased by them)."""
     relearn_after_s: float = 10.0
     """After a freeze, restart with a fresh critic this much later (0: never)."""
     max_relearns: int = 3
     """Restarts allowed without an accepted update in between; then the freeze stays."""
-    """Give the LSTD-Q critic linear features too (unbiased under constant disturbances)."""
     p_trust_region: float = 10.0
-    """Freeze learning at once when a candidate's P is farther than this (relative,
-    Frobenius) from the nominal Riccati P (the critic is diverging)."""
+    """A candidate whose P is farther than this (relative, Frobenius) from the model's
+    Riccati P is rejected; ``p_diverged_after`` of them in a row freeze learning."""
+    p_diverged_after: int = 3
+    plant_change_mps2: float = 0.3
+    """A step of the filter's disturbance estimate this large means the vehicle changed
+    (a payload): learning freezes, the vehicle is identified anew, the critic restarts
+    centred on the new operating point (0: off)."""
+    plant_change_settle_s: float = 5.0
+    """Shortest identification window after a change (at most twice this)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +150,13 @@ class EstimatorConfig:
     """First-order lag of the autopilot's acceleration response [s]; 0 = none (no filter)."""
     sensor_noise_p_m: float = 0.005
     sensor_noise_v_mps: float = 0.01
+    process_noise_v: float = 1e-5
+    """Variance per step the filter allows the climb rate beyond its model [(m/s)²].  Lower
+    filters more (the critic's gain error fell from 0.25 to 0.06-0.11 going from 1e-4 to
+    1e-5, offline) and leans more on the model, hence the disturbance state."""
+    disturbance_noise: float = 1e-5
+    """Variance per step of the acceleration-disturbance state [(m/s²)²]; 0: no such state
+    (and no payload-change detection)."""
 
 
 @dataclass(frozen=True)
@@ -431,9 +450,14 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         reference_radius=ln.get("reference_radius", "float", 0.5, lo=0.0, hi=1e6,
                                 lo_open=True),
         linear_features=ln.get("linear_features", "bool", True),
+        exogenous=ln.get("exogenous", "bool", True),
         relearn_after_s=ln.get("relearn_after_s", "float", 10.0, lo=0.0, hi=86400.0),
         max_relearns=ln.get("max_relearns", "int", 3, lo=0, hi=1000),
         p_trust_region=ln.get("p_trust_region", "float", 10.0, lo=0.0, hi=1e9, lo_open=True),
+        p_diverged_after=ln.get("p_diverged_after", "int", 3, lo=1, hi=1000),
+        plant_change_mps2=ln.get("plant_change_mps2", "float", 0.3, lo=0.0, hi=100.0),
+        plant_change_settle_s=ln.get("plant_change_settle_s", "float", 5.0, lo=0.5,
+                                     hi=600.0),
     )
     ln.done()
 
@@ -442,6 +466,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         actuator_lag_s=es.get("actuator_lag_s", "float", 0.05, lo=0.0, hi=2.0),
         sensor_noise_p_m=es.get("sensor_noise_p_m", "float", 0.005, lo=1e-5, hi=10.0),
         sensor_noise_v_mps=es.get("sensor_noise_v_mps", "float", 0.01, lo=1e-5, hi=10.0),
+        process_noise_v=es.get("process_noise_v", "float", 1e-5, lo=1e-9, hi=100.0),
+        disturbance_noise=es.get("disturbance_noise", "float", 1e-5, lo=0.0, hi=100.0),
     )
     es.done()
 

@@ -84,9 +84,13 @@ class FollowerController:
 
     def __init__(self, problem: Problem, offset_m: float, K0: Array, a_up_max: float,
                  a_down_max: float, exploration: Exploration,
-                 estimator: VerticalKalman | None = None) -> None:
-        """``estimator`` (required when the plant has a lag state) filters the telemetry."""
+                 estimator: VerticalKalman | None = None, exogenous: bool = False) -> None:
+        """``estimator`` (required when the plant has a lag state) filters the telemetry.
+        ``exogenous``: learner samples carry the formation point's climb rate after the
+        state (``(χ; v*)``, with the same ``v*`` in the successor: the exosystem holds it
+        over a step), for a learner built with ``n_exo = 1``."""
         self.pr = problem
+        self.exogenous = exogenous
         self.estimator = estimator
         self.nx = problem.A.shape[0]
         if self.nx != 2 and estimator is None:
@@ -187,7 +191,11 @@ class FollowerController:
             if usable and regular:
                 Apd = self._Apd
                 succ = np.concatenate([x - Apd @ xstar_p, self.z])
-                sample = (chi_p, u_p, succ)
+                if self.exogenous:
+                    v = xstar_p[:1]
+                    sample = (np.concatenate([chi_p, v]), u_p, np.concatenate([succ, v]))
+                else:
+                    sample = (chi_p, u_p, succ)
         if self.zeta is None:
             # no leader information yet: believe we are in formation
             self.zeta = np.array([meas.altitude_m - self.offset_m, 0.0])

@@ -10,15 +10,20 @@ which applies them to the learner before its next step and persists accepted gai
 
 The learner is *frozen* (no more samples; the last accepted gain stays) and says why when it
 diverges: after ``max_consecutive_rejections`` rejections in a row
-(``frozen_reason = "rejections"``), or at once when a candidate's value kernel ``P`` is
-non-finite or leaves the trust region around the nominal Riccati ``P*``
-(``‖P − P*‖_F > p_trust_region · ‖P*‖_F``; ``frozen_reason = "p_diverged"``).
+(``frozen_reason = "rejections"``), at once when a candidate's value kernel ``P`` is
+non-finite, or when ``p_diverged_after`` candidates in a row have a ``P`` outside the trust
+region around the Riccati ``P*`` of the model (``‖P − P*‖_F > p_trust_region · ‖P*‖_F``;
+``frozen_reason = "p_diverged"``).  One such candidate is only rejected: a fresh critic's
+first candidate often is one.
 
 A plant that changed under the learner (a payload dropped, a motor aged) makes old and new
 data disagree, and the critic diverges.  So a freeze is not forever: after
 ``relearn_after_s`` the critic is started afresh around the gain in use (the old data are
 forgotten) and learning resumes; after ``max_relearns`` restarts without an accepted update
-in between, the freeze stays.
+in between, the freeze stays.  The agent also freezes the learner itself
+(:meth:`LearnerWorker.freeze`, ``"plant_change"``) when it sees the vehicle change, and
+restarts it (:meth:`LearnerWorker.relearn`) once the new vehicle is identified, with the
+guard's model and references re-based on it (:meth:`LearnerWorker.rebase`).
 """
 
 from __future__ import annotations
@@ -89,7 +94,8 @@ class LearnerCounters:
     consecutive_rejections: int = 0
     frozen: bool = False
     frozen_reason: str = ""
-    """"rejections" or "p_diverged" once frozen."""
+    """"rejections", "p_diverged" or "plant_change" once frozen."""
+    p_diverged_in_row: int = 0
     frozen_at_s: float | None = None
     relearns: int = 0
     """Critic restarts after a freeze (reset by an accepted update)."""
@@ -104,9 +110,11 @@ class LearnerWorker:
                  inject_delay_s: float = 0.0, on_accepted: Callable[[Learner], None] | None = None,
                  queue_size: int = 4, sleep: Callable[[float], None] = time.sleep,
                  reference_P: Array | None = None, p_trust_region: float = 10.0,
-                 relearn_after_s: float | None = 10.0, max_relearns: int = 3) -> None:
+                 relearn_after_s: float | None = 10.0, max_relearns: int = 3,
+                 p_diverged_after: int = 3) -> None:
         self.learner = learner
-        self.Ad, self.Bd, self.limits = Ad, Bd, limits
+        self._guard = (Ad, Bd, limits)
+        """The guard's model and limits, swapped as one tuple (read by the worker thread)."""
         self.deadline_s = deadline_s
         self.clock = clock
         self.inject_delay_s = inject_delay_s
@@ -117,12 +125,15 @@ class LearnerWorker:
         self.p_trust_region = p_trust_region
         self.relearn_after_s = relearn_after_s
         self.max_relearns = max_relearns
+        self.p_diverged_after = max(1, p_diverged_after)
         self.K = np.array(learner.K)
         self.counters = LearnerCounters()
         self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
         self._out: queue.Queue[StepResult] = queue.Queue()
-        self._decisions: queue.Queue[tuple[Candidate | None, bool]] = queue.Queue()
-        """``(candidate, accepted)``; ``(None, _)`` asks for a fresh critic."""
+        self._decisions: queue.Queue[tuple[Candidate | None, bool, Array | None]] = \
+            queue.Queue()
+        """``(candidate, accepted, _)``; ``(None, _, centre)`` asks for a fresh critic (its
+        cost centred on ``centre`` when given)."""
         self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
         self.error: BaseException | None = None
 
@@ -162,16 +173,31 @@ class LearnerWorker:
             except queue.Full:
                 self.counters.dropped_samples += 1
 
+    @property
+    def Ad(self) -> Array:
+        return self._guard[0]
+
+    @property
+    def Bd(self) -> Array:
+        return self._guard[1]
+
+    @property
+    def limits(self) -> GuardLimits:
+        return self._guard[2]
+
     def _apply_decisions(self) -> None:
         while True:
             try:
-                c, ok = self._decisions.get_nowait()
+                c, ok, centre = self._decisions.get_nowait()
             except queue.Empty:
                 return
             if c is None:
                 reset = getattr(self.learner, "reset", None)
                 if reset is not None:
-                    reset()
+                    if centre is not None:
+                        reset(centre)
+                    else:
+                        reset()
                 continue
             if ok:
                 self.learner.accept(c)
@@ -193,7 +219,8 @@ class LearnerWorker:
                 c = self.learner.observe(xi, u, xi_next)
                 reason: RejectReason | None = None
                 if c is not None:
-                    reason = check_candidate(c.K, c.P, self.K, self.Ad, self.Bd, self.limits)
+                    Ad, Bd, limits = self._guard
+                    reason = check_candidate(c.K, c.P, self.K, Ad, Bd, limits)
                 self._out.put(StepResult(c, reason, t_sub, self.clock()))
         except BaseException as e:  # reported by the tick; the controller keeps flying
             self.error = e
@@ -221,9 +248,14 @@ class LearnerWorker:
             reason: str | None = "late" if late else r.reason
             old = self.K
             if self._p_diverged(c.P):
+                finite = bool(np.all(np.isfinite(c.P)))
                 if reason is None:
-                    reason = "trust_region" if np.all(np.isfinite(c.P)) else "non_finite"
-                self._freeze("p_diverged", now_s)
+                    reason = "trust_region" if finite else "non_finite"
+                cn.p_diverged_in_row += 1
+                if cn.p_diverged_in_row >= self.p_diverged_after or not finite:
+                    self._freeze("p_diverged", now_s)  # a non-finite critic is broken now
+            else:
+                cn.p_diverged_in_row = 0
             if reason is None:
                 self.K = np.array(c.K)
                 cn.accepted += 1
@@ -234,7 +266,7 @@ class LearnerWorker:
                 cn.consecutive_rejections += 1
                 if cn.consecutive_rejections >= self.max_rej:
                     self._freeze("rejections", now_s)
-            self._decisions.put((c, reason is None))
+            self._decisions.put((c, reason is None, None))
             events.append(GainEvent(
                 t_s=now_s, accepted=reason is None, reason=reason or "accepted",
                 old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
@@ -254,20 +286,46 @@ class LearnerWorker:
         cn = self.counters
         if not cn.frozen or self.relearn_after_s is None or cn.frozen_at_s is None:
             return
+        if cn.frozen_reason == "plant_change":
+            return  # the agent restarts it when the new vehicle is identified
         if cn.relearns >= self.max_relearns or not hasattr(self.learner, "reset"):
             return
         if now_s - cn.frozen_at_s < self.relearn_after_s:
             return
-        self._decisions.put((None, False))
+        self._decisions.put((None, False, None))
         cn.relearns += 1
         cn.relearns_total += 1
         cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
         cn.consecutive_rejections = 0
+        cn.p_diverged_in_row = 0
 
     def _freeze(self, why: str, now_s: float) -> None:
         cn = self.counters
         if not cn.frozen:
             cn.frozen, cn.frozen_reason, cn.frozen_at_s = True, why, now_s
+
+    def freeze(self, why: str, now_s: float) -> None:
+        """Stop learning now and fly the last accepted gain (a freeze for another reason
+        is replaced: the caller knows better why the data are no good)."""
+        cn = self.counters
+        cn.frozen, cn.frozen_reason, cn.frozen_at_s = True, why, now_s
+
+    def relearn(self, centre: Array | None = None) -> None:
+        """Unfreeze with a fresh critic around the gain in use, its cost centred on
+        ``centre`` (``[ξ; u]`` at the operating point) when given.  Counts as a restart
+        only for a freeze the worker decided itself."""
+        cn = self.counters
+        self._decisions.put((None, False, None if centre is None else np.array(centre)))
+        cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
+        cn.consecutive_rejections = 0
+        cn.p_diverged_in_row = 0
+        cn.relearns = 0
+
+    def rebase(self, Ad: Array, Bd: Array, limits: GuardLimits,
+               reference_P: Array | None) -> None:
+        """Judge candidates against another model from now on (an identified vehicle)."""
+        self._guard = (np.array(Ad), np.array(Bd), limits)
+        self.reference_P = None if reference_P is None else np.array(reference_P)
 
     def snapshot(self) -> dict[str, Any]:
         cn = self.counters

@@ -50,6 +50,12 @@ from swarm_service.control.hdp import (
 )
 from swarm_service.control.linalg import Array
 from swarm_service.control.models import Problem, altitude, altitude_lagged, zoh
+from swarm_service.control.plant_change import (
+    ChangeDetected,
+    PlantChangeConfig,
+    PlantChangeMonitor,
+    PlantIdentified,
+)
 from swarm_service.control.qr_solver import QRBatchLearner
 from swarm_service.control.riccati import dare
 from swarm_service.errors import SwarmError
@@ -74,7 +80,27 @@ def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
         return None
     Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
     es = cfg.estimator
-    return VerticalKalman(Ad, Bd, es.sensor_noise_p_m, es.sensor_noise_v_mps)
+    return VerticalKalman(Ad, Bd, es.sensor_noise_p_m, es.sensor_noise_v_mps,
+                          q_v=es.process_noise_v, q_d=es.disturbance_noise, Ts=pr.Ts)
+
+
+def model_with_input_gain(pr: Problem, beta: float) -> Problem:
+    """The regulation problem for a vehicle whose climb rate answers the commanded
+    acceleration ``β`` times as much as nominal (``dV_z/dt = β a_z``)."""
+    A = pr.A.copy()
+    A[0, 2] = beta
+    return pr.with_(A=A)
+
+
+def build_plant_monitor(cfg: SwarmConfig, pr: Problem,
+                        est: VerticalKalman | None) -> PlantChangeMonitor | None:
+    lc = cfg.learner
+    if est is None or not est.has_disturbance or lc.kind != "rls" or lc.plant_change_mps2 <= 0:
+        return None
+    Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
+    return PlantChangeMonitor(pr.Ts, float(Ad[0, 2]), float(Bd[0, 0]), PlantChangeConfig(
+        threshold_mps2=lc.plant_change_mps2, settle_min_s=lc.plant_change_settle_s,
+        settle_max_s=2.0 * lc.plant_change_settle_s))
 
 
 def initial_gain(pr: Problem) -> Array:
@@ -89,7 +115,7 @@ def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
     if lc.kind == "rls":
         return LstdQLearner(pr.Qd, pr.Rd, K0, QPIConfig(
             mu=lc.mu, warmup=lc.warmup_samples, min_samples_per_policy=lc.min_samples_per_policy,
-            window=lc.window_samples, linear_features=lc.linear_features))
+            linear_features=lc.linear_features, n_exo=1 if lc.exogenous else 0))
     if lc.kind == "rls-paper":
         P0 = lyapunov_value(Ad, Bd, pr.Qd, pr.Rd, K0)
         return HdpPaperLearner(Ad, Bd, pr.Qd, pr.Rd, K0, P0, mu=lc.mu)
@@ -158,6 +184,11 @@ class Agent:
         self._stop_requested = threading.Event()
         nominal = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd, method="doubling")
         self.K_star, self.P_star = nominal.K, nominal.P
+        self.guard_model = self.pr.discrete
+        """The model candidates are judged against (re-based when the vehicle changes)."""
+        self._plant_model: tuple[float, float] = (1.0, 0.0)
+        """(input gain β, disturbance d) of the vehicle as identified; (1, 0) = nominal."""
+        self.plant_monitor: PlantChangeMonitor | None = None
         self.follower: FollowerController | None = None
         self.leader: LeaderController | None = None
         self.worker: LearnerWorker | None = None
@@ -178,6 +209,7 @@ class Agent:
         self._gone: frozenset[str] = frozenset()
         self._was_flying = True
         self._reported_frozen = False
+        self._frozen_reason = ""
         self._last_reopen_s = -math.inf
         self.link_recoveries = 0
         self.implausible_leader_states = 0
@@ -380,6 +412,12 @@ class Agent:
                         self.progress(f"{me.id}: stored critic not reused ({e}); keeping K")
                         learner.K = K
                 K0 = K
+                model = stored.payload.get("estimator")
+                if isinstance(model, dict):
+                    beta = float(model.get("input_gain", 1.0))
+                    dist = float(model.get("disturbance_mps2", 0.0))
+                    if math.isfinite(beta) and 0.5 <= beta <= 2.0 and math.isfinite(dist):
+                        self._plant_model = (beta, dist)
                 self.resumed_from = f"{stored.source} generation {stored.generation}"
                 self.progress(f"{me.id}: resumed stored gain ({self.resumed_from}): "
                               f"K = {np.round(K, 4).tolist()}")
@@ -391,19 +429,35 @@ class Agent:
         seed = sum(me.id.encode()) + 7919 * me.sysid
         expl = Exploration(cfg.learner.exploration_u if learner is not None else 0.0, seed,
                            w_hi)
+        est = build_estimator(cfg, pr)
         self.follower = FollowerController(pr, me.offset_m, K0, lim.accel_up_mps2,
-                                           lim.accel_down_mps2, expl,
-                                           build_estimator(cfg, pr))
+                                           lim.accel_down_mps2, expl, est,
+                                           exogenous=isinstance(learner, LstdQLearner)
+                                           and learner.n_exo > 0)
+        if learner is not None:
+            self.plant_monitor = build_plant_monitor(cfg, pr, est)
+            if self.plant_monitor is not None:
+                self.plant_monitor.restart(0.0)  # the filter converges first
+        beta, dist = self._plant_model
+        if est is not None and (beta, dist) != (1.0, 0.0):
+            est.set_model(beta)
+            self._rebase_references(beta)
+            self.progress(f"{me.id}: resumed the identified vehicle: input gain {beta:.3f}, "
+                          f"disturbance {dist:+.2f} m/s²")
         self.follower.initialise(meas)
+        if est is not None and est.has_disturbance:
+            est.set_model(beta, dist)
         if learner is not None:
             deadline = cfg.learner.deadline_s or 0.5 * cfg.timing.period_s
-            Ad, Bd = pr.discrete
+            Ad, Bd = self.guard_model
 
             def persist(lr: Learner) -> None:
                 payload: dict[str, Any] = {"K": np.asarray(lr.K).ravel().tolist(),
                                            "kind": lr.kind}
                 if isinstance(lr, LstdQLearner):
                     payload["learner"] = lr.state()
+                b, d = self._plant_model  # one tuple, swapped whole by the tick
+                payload["estimator"] = {"input_gain": b, "disturbance_mps2": d}
                 self.store.save(payload)
 
             self.worker = LearnerWorker(
@@ -414,7 +468,59 @@ class Agent:
                 cfg.learner.inject_delay_ms / 1e3, on_accepted=persist,
                 reference_P=self.P_star, p_trust_region=cfg.learner.p_trust_region,
                 relearn_after_s=cfg.learner.relearn_after_s or None,
-                max_relearns=cfg.learner.max_relearns)
+                max_relearns=cfg.learner.max_relearns,
+                p_diverged_after=cfg.learner.p_diverged_after)
+
+    def _rebase_references(self, beta: float) -> None:
+        """The Riccati gain and value of the vehicle with input gain ``β``: the guard's
+        model and the references the learner is judged against from now on."""
+        pm = model_with_input_gain(self.pr, beta)
+        ref = dare(*pm.discrete, pm.Qd, pm.Rd, method="doubling")
+        self.K_star, self.P_star = ref.K, ref.P
+        self.guard_model = pm.discrete
+        if self.worker is not None:
+            cfg = self.cfg
+            self.worker.rebase(*pm.discrete, GuardLimits(
+                trust_region=cfg.learner.trust_region, reference_K=self.K_star,
+                reference_radius=cfg.learner.reference_radius), self.P_star)
+
+    def _plant_watch(self, t: float, out: Any, meas: VerticalState, regular: bool) -> None:
+        """Feed the payload-change monitor one tick and act on what it says."""
+        mon, fc, me = self.plant_monitor, self.follower, self.me
+        if mon is None or fc is None or fc.estimator is None or fc.estimator.x is None \
+                or self.worker is None:
+            return
+        if not regular:
+            mon.gap()
+            return
+        est = fc.estimator
+        assert est.x is not None
+        z = (np.concatenate([out.sample[0], out.sample[1]]) if out.sample is not None
+             else None)
+        ev = mon.feed(t, est.disturbance, float(est.x[2]), out.u, meas.climb_rate_mps, z)
+        if isinstance(ev, ChangeDetected):
+            self.worker.freeze("plant_change", t)
+            self.log.write("plant_change", disturbance_mps2=ev.disturbance_mps2,
+                           reference_mps2=ev.reference_mps2)
+            self.progress(f"{me.id}: the vehicle changed (disturbance "
+                          f"{ev.reference_mps2:+.2f} -> {ev.disturbance_mps2:+.2f} m/s²); "
+                          "learning frozen while it is identified")
+        elif isinstance(ev, PlantIdentified):
+            if ev.fitted:
+                est.set_model(ev.input_gain, ev.disturbance_mps2)
+                self._plant_model = (ev.input_gain, ev.disturbance_mps2)
+                self._rebase_references(ev.input_gain)
+            learner = self.worker.learner
+            n_z = getattr(learner, "nz", -1)
+            self.worker.relearn(ev.centre if ev.centre.shape == (n_z,) else None)
+            self.log.write("plant_identified", input_gain=ev.input_gain,
+                           disturbance_mps2=ev.disturbance_mps2, samples=ev.samples,
+                           fitted=ev.fitted, K_ref=self.K_star.ravel().tolist(),
+                           centre=ev.centre.tolist())
+            self.progress(f"{me.id}: vehicle identified: input gain {ev.input_gain:.3f}, "
+                          f"disturbance {ev.disturbance_mps2:+.2f} m/s² ({ev.samples} samples"
+                          f"{'' if ev.fitted else ', not fitted: model kept'}); learning "
+                          "restarted, centred on the new operating point")
 
     # ------------------------------------------------------------------ flight
 
@@ -540,6 +646,8 @@ class Agent:
                 self.link_recoveries += 1
                 if self.follower is not None:
                     self.follower.resume(meas)
+                if self.plant_monitor is not None:
+                    self.plant_monitor.restart(now - self.t_start)
                 self.log.write("resume_control", altitude_m=meas.altitude_m,
                                autopilot_mode=hb.mode_name if hb else None)
             if (before == Mode.LEADER_HOLD and mode == Mode.NOMINAL and nb
@@ -575,6 +683,7 @@ class Agent:
                 out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
                 a_up = out.a_up_mps2
                 zeta = out.zeta
+                self._plant_watch(t, out, meas, regular and healthy)
             else:
                 # passive (link lost / autopilot override): no command, no learning; the
                 # leader observer keeps running on the neighbours' states so that the
@@ -595,11 +704,15 @@ class Agent:
                 snap = self.worker.counters
                 if self._reported_frozen and not snap.frozen:
                     self._reported_frozen = False
-                    self.log.write("learner_restarted", relearns=snap.relearns_total)
-                    self.progress(f"{me.id}: learning restarted with a fresh critic "
-                                  f"(restart {snap.relearns_total})")
+                    why = self._frozen_reason
+                    self.log.write("learner_restarted", relearns=snap.relearns_total,
+                                   after=why)
+                    if why != "plant_change":  # that one says so when identified
+                        self.progress(f"{me.id}: learning restarted with a fresh critic "
+                                      f"(restart {snap.relearns_total})")
                 if snap.frozen and not self._reported_frozen:
                     self._reported_frozen = True
+                    self._frozen_reason = snap.frozen_reason
                     self.log.write("learner_frozen", reason=snap.frozen_reason,
                                    K=self.follower.K.ravel().tolist())
                     self.progress(f"{me.id}: learning frozen ({snap.frozen_reason}); flying the "
@@ -639,7 +752,7 @@ class Agent:
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
                            neighbour_age_s=ages,
                            K=(self.follower.K.ravel().tolist() if self.follower else []),
-                           **self._counters())
+                           **self._vehicle_model(), **self._counters())
         if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:
             try:
                 bus.publish_telemetry(self.telemetry(ages, pos_age, hb_age, link))
@@ -668,6 +781,13 @@ class Agent:
         hist.append((now, self.loop.stats.ticks))
         t0, n0 = hist[0]
         return (hist[-1][1] - n0) / (now - t0) if now > t0 else 1.0 / self.cfg.timing.period_s
+
+    def _vehicle_model(self) -> dict[str, float]:
+        """The filter's view of the vehicle: input gain and disturbance estimate."""
+        est = self.follower.estimator if self.follower is not None else None
+        if est is None:
+            return {}
+        return {"input_gain": est.beta, "disturbance_mps2": est.disturbance}
 
     def _counters(self) -> dict[str, Any]:
         w = self.worker.snapshot() if self.worker is not None else {}
@@ -720,6 +840,7 @@ class Agent:
                                  "replayed": lc["sig_replayed"],
                                  "stale": lc["sig_stale_new_stream"]}
             d["sig_ts_save_errors"] = lc["sig_ts_save_errors"]
+        d.update(self._vehicle_model())
         if K is not None:
             d["K"] = K.ravel().tolist()
             d["gain_rel_err"] = float(np.linalg.norm(K - self.K_star)

@@ -148,6 +148,12 @@ class QPIConfig:
     disturbance (a payload change, a thrust bias) the closed loop settles at ``z_eq != 0``
     and the relative value ``(z - z_eq)ᵀ H (z - z_eq)`` has linear terms in ``z``; without
     them the quadratic fit is biased (tests/unit/test_control_learners.py measures it)."""
+    n_exo: int = 0
+    """LSTD-Q only: exogenous inputs appended to the state the learner is given (the
+    formation point's climb rate).  A real vehicle's regulated dynamics depend on them
+    (drag acts on the absolute climb rate, not on the error), which the nominal model says
+    they do not; as critic states they make the Bellman equation exact for any linear
+    vehicle.  The policy has no term in them."""
 
 
 class QPILearner:
@@ -259,8 +265,10 @@ class LstdQLearner:
     * the QR-RLS array of eqs. (23)-(34) runs on the features ``f = [kron(z); 1]`` with the
       target ``r`` (``Φ^{H/2}`` and ``ω`` exactly as in the paper, forgetting factor ``μ``);
     * beside it, the weighted cross-correlation ``C = Σ μ^{N-k} f_k f'_kᵀ`` with the successor
-      features ``f' = [kron(z+, -K z+); 0]`` (streamed; rebuilt from a window of recent
-      samples when the policy changes — the data are off-policy);
+      features ``f' = [kron(z+); z+; 0]``, ``z+ = (ξ+, -K ξ+)``.  ``f'`` is linear in
+      ``g = [kron(ξ+); ξ+]`` for any ``K`` (``f' = G(K) g``), so what is streamed is
+      ``D = Σ μ^{N-k} f_k g_kᵀ`` and ``C = D G(K)ᵀ`` is exact for every policy over the whole
+      history the QR-RLS array has seen (the data are off-policy; no window to replay);
     * the fixed point ``(ΦᴴΦ - C) w = Φᴴ ω`` is solved as ``(Φ^{H/2} - Φ^{-1/2} C) w = ω``:
       one forward substitution and one Householder QR solve, no inverse, no normal equations;
     * the constant feature carries the average cost ``ρ`` (so ``γ = 1`` stays unbiased under
@@ -269,6 +277,23 @@ class LstdQLearner:
     With exact data it returns exactly the Q-function of the evaluated policy; under process
     noise it is consistent (the instrument ``f_k`` is independent of the noise at ``k+1``).
     Policy improvement and the guards are as for :class:`QPILearner`.
+
+    Three things make it hold on a real vehicle, each measured offline on the mock's model
+    (``tests/unit/test_control_learners.py`` has the exact-data versions):
+
+    * **Exogenous inputs** (``cfg.n_exo``): the caller appends them to ``ξ`` (and the same
+      values to ``ξ+``).  Terms in them alone are average-cost terms (they cancel in
+      ``Q(z) - Q(z+)``); the policy ignores them.  Without them drag on the leader's climb
+      rate is an unmodelled input and the critic is biased by it.
+    * **A cost centre** ``m`` (:meth:`reset`): the cost is ``(z - m)ᵀ W (z - m)``.  The
+      quadratic part, hence the greedy gain, is the same for any ``m``; but with the
+      operating point far from 0 (a payload change: the integrator holds the new hover
+      effort) the state-estimation noise enters the cost to first order, ``2 z̄ᵀ W n``, and
+      buries the critic (gain error 0.7-2.9 with ``m = 0``, 0.04-0.3 centred, offline).
+    * **The whole history in C**: an earlier version rebuilt ``C`` from a window of 1000
+      samples on each policy change while the QR-RLS array kept every sample (weighted
+      ``μ^age``); the fixed point was then partly a regression of the cost on the features,
+      which is no Q-function, and the critic degraded 50 s into every flight.
     """
 
     kind = "rls"
@@ -276,37 +301,103 @@ class LstdQLearner:
     def __init__(self, Qd: Array, Rd: Array, K0: Array, cfg: QPIConfig | None = None) -> None:
         self.cfg = cfg or QPIConfig()
         self.Qd, self.Rd = np.asarray(Qd, float), np.asarray(Rd, float)
-        self.n = self.Qd.shape[0]
+        self.n_plant = self.Qd.shape[0]
+        self.n_exo = max(0, int(self.cfg.n_exo))
+        self.n = self.n_plant + self.n_exo
+        """Length of the state the learner is given (plant states, then exogenous inputs)."""
         self.m = self.Rd.shape[0]
         self.nz = self.n + self.m
         self.nq = n_quad(self.nz)
         self.nl = self.nz if self.cfg.linear_features else 0
         self.nf = self.nq + self.nl + 1
-        self.K = np.array(K0, dtype=np.float64).reshape(self.m, self.n)
+        self._K = np.zeros((self.m, self.n))
+        self.K = K0
+        self.ng = n_quad(self.n) + (self.n if self.nl else 0)
         self.rls = QRRLS(self.nf, self.cfg.mu, self.cfg.delta)
-        self.C = np.zeros((self.nf, self.nf))
-        self.buf: deque[tuple[Array, Array, Array]] = deque(maxlen=self.cfg.window)
+        self.D = np.zeros((self.nf, self.ng))
         self.samples = 0
         self.since_policy = 0
         self.iterations = 0
         self.rho = 0.0
+        self.centre = np.zeros(self.nz)
+        """Cost centre ``m`` (the exogenous part is always 0)."""
+        self._succ_mask = self._successor_mask()
+        self._iu, self._ju = np.triu_indices(self.n)
+
+    # -- the gain -------------------------------------------------------------------------
+
+    @property
+    def K(self) -> Array:
+        """The evaluated policy's gain on the plant states (``m x n_plant``)."""
+        return self._K[:, : self.n_plant].copy()
+
+    @K.setter
+    def K(self, K: Array) -> None:
+        Kp = np.asarray(K, dtype=np.float64).reshape(self.m, self.n_plant)
+        self._K = np.hstack([Kp, np.zeros((self.m, self.n_exo))])
+        self._G: Array | None = None  # G(K), computed when first needed
+
+    @property
+    def C(self) -> Array:
+        """``C = Σ μ^{N-k} f_k f'_kᵀ`` for the current policy, ``D G(K)ᵀ``."""
+        if self._G is None:
+            self._G = self.successor_map()
+        return self.D @ self._G.T
+
+    # -- features -------------------------------------------------------------------------
+
+    def _successor_mask(self) -> Array:
+        """1 for the features kept in ``f'``; 0 for those in exogenous inputs alone (they
+        cancel in ``Q(z) - Q(z+)`` and are average-cost terms, like the constant)."""
+        exo = np.zeros(self.nz, dtype=bool)
+        exo[self.n_plant : self.n] = True
+        iu, ju = np.triu_indices(self.nz)
+        quad = ~(exo[iu] & exo[ju])
+        lin = ~exo if self.nl else np.zeros(0, dtype=bool)
+        return np.concatenate([quad, lin, [True]]).astype(np.float64)
 
     def _features(self, z: Array, const: float) -> Array:
         lin = z if self.nl else z[:0]
         return np.concatenate([quad_basis(z), lin, [const]])
 
     def _succ_features(self, xi_next: Array) -> Array:
-        return self._features(np.concatenate([xi_next, -self.K @ xi_next]), 0.0)
+        f = self._features(np.concatenate([xi_next, -self._K @ xi_next]), 0.0)
+        return f * self._succ_mask
+
+    def _g(self, xi_next: Array) -> Array:
+        """``g = [kron(ξ+); ξ+]``: what ``f'`` is linear in, whatever the policy."""
+        q = np.outer(xi_next, xi_next)[self._iu, self._ju]
+        return np.concatenate([q, xi_next]) if self.nl else q
+
+    def successor_map(self, K: Array | None = None) -> Array:
+        """``G(K)`` with ``f'(ξ+) = G(K) g(ξ+)`` (masked), for ``z+ = (ξ+, -K ξ+)``."""
+        Ke = self._K if K is None else np.hstack(
+            [np.asarray(K, float).reshape(self.m, self.n_plant), np.zeros((self.m, self.n_exo))])
+        T = np.vstack([np.eye(self.n), -Ke])  # z+ = T ξ+
+        iz, jz = np.triu_indices(self.nz)
+        ia, ja = self._iu, self._ju
+        # (Tx)_i (Tx)_j = Σ_{a<=b} c_ab x_a x_b with c_ab = T_ia T_jb + T_ib T_ja (a != b)
+        Gq = T[iz][:, ia] * T[jz][:, ja] + np.where(ia != ja, 1.0, 0.0)[None, :] * (
+            T[iz][:, ja] * T[jz][:, ia])
+        G = np.zeros((self.nf, self.ng))
+        G[: self.nq, : Gq.shape[1]] = Gq
+        if self.nl:
+            G[self.nq : self.nq + self.nl, Gq.shape[1] :] = T
+        return G * self._succ_mask[:, None]
+
+    def cost(self, xi: Array, u: Array) -> float:
+        """``(z - m)ᵀ W (z - m)`` with ``W = diag(Q_d, 0 (exogenous), R_d)``."""
+        d = np.concatenate([xi, u]) - self.centre
+        dp, du = d[: self.n_plant], d[self.n :]
+        return float(dp @ self.Qd @ dp + du @ self.Rd @ du)
 
     def observe(self, xi: Array, u: Array, xi_next: Array) -> Candidate | None:
         xi, u, xi_next = (np.asarray(a, float).reshape(-1) for a in (xi, u, xi_next))
         f = self._features(np.concatenate([xi, u]), 1.0)
-        r = float(xi @ self.Qd @ xi + u @ self.Rd @ u)
+        r = self.cost(xi, u)
         self.rls.update(f.tolist(), r)
-        fp = self._succ_features(xi_next)
-        self.C *= self.cfg.mu
-        self.C += np.outer(f, fp)
-        self.buf.append((f, xi_next, np.array([r])))
+        self.D *= self.cfg.mu
+        self.D += np.outer(f, self._g(xi_next))
         self.samples += 1
         self.since_policy += 1
         if self.samples < self.cfg.warmup or self.since_policy < self.cfg.min_samples_per_policy:
@@ -319,7 +410,7 @@ class LstdQLearner:
         if np.min(np.abs(np.diag(Rm))) <= 0.0:
             return None
         w = np.array(self.rls.w)
-        RtC = solve_triangular(Rm.T, self.C, lower=True)  # Φ^{-1/2} C
+        RtC = solve_triangular(Rm.T, self.C, lower=True)  # Φ^{-1/2} C, C = D G(K)ᵀ
         M = Rm - RtC
         Qm, Rq = np.linalg.qr(M)  # Householder (LAPACK geqrf)
         d = np.abs(np.diag(Rq))
@@ -328,71 +419,81 @@ class LstdQLearner:
         sol = solve_triangular(Rq, Qm.T @ w, lower=False)
         return sol if np.all(np.isfinite(sol)) else None
 
+    def _plant_candidate(self, c: Candidate) -> Candidate:
+        """The candidate on the plant states: the exogenous feed-forward column of the
+        greedy gain is dropped (the controller has none), ``P`` is the plant block."""
+        if self.n_exo == 0:
+            return c
+        k = self.n_plant
+        return Candidate(c.K[:, :k].copy(), c.P[:k, :k].copy(), c.theta, c.samples, c.info)
+
     def _propose(self) -> Candidate | None:
         sol = self.solve()
         if sol is None:
             return None
         theta, self.rho = sol[: self.nq], float(sol[-1])
         self.since_policy = 0
-        c = improve_policy(theta, self.K, self.n, self.samples, self.cfg.min_change)
-        if c is not None:
-            c.info["rho"] = self.rho
-        return c
-
-    def _rebuild_C(self) -> None:
-        if not self.buf:
-            self.C[:] = 0.0
-            return
-        F = np.array([b[0] for b in self.buf])
-        Xn = np.array([b[1] for b in self.buf])
-        Zn = np.hstack([Xn, -(Xn @ self.K.T)])
-        iu, ju = np.triu_indices(self.nz)
-        parts = [Zn[:, iu] * Zn[:, ju]]  # vectorised kron
-        if self.nl:
-            parts.append(Zn)
-        FP = np.hstack([*parts, np.zeros((len(Zn), 1))])
-        wts = self.cfg.mu ** np.arange(len(self.buf) - 1, -1, -1)
-        self.C = (F * wts[:, None]).T @ FP
+        c = improve_policy(theta, self._K, self.n, self.samples, self.cfg.min_change)
+        if c is None:
+            return None
+        c.info["rho"] = self.rho
+        return self._plant_candidate(c)
 
     def accept(self, c: Candidate) -> None:
-        """Switch policy; the successor features of the window are recomputed for it."""
-        self.K = np.array(c.K)
+        """Switch policy (``C`` follows from ``D`` for the new gain)."""
+        self.K = c.K
         self.iterations += 1
-        self._rebuild_C()
         self.since_policy = 0
 
     def reject(self, c: Candidate) -> None:
         """Keep the policy and keep evaluating it."""
 
-    def reset(self) -> None:
-        """Forget every sample (the plant changed): a fresh critic around the current gain."""
+    def reset(self, centre: Array | None = None) -> None:
+        """Forget every sample (the plant changed): a fresh critic around the current gain,
+        its cost centred on ``centre`` (``[ξ; u]`` at the new operating point) if given."""
         self.rls = QRRLS(self.nf, self.cfg.mu, self.cfg.delta)
-        self.C = np.zeros((self.nf, self.nf))
-        self.buf.clear()
+        self.D = np.zeros((self.nf, self.ng))
         self.samples = 0
         self.since_policy = 0
+        if centre is not None:
+            m = np.asarray(centre, dtype=np.float64).reshape(-1)
+            if m.shape != (self.nz,) or not np.all(np.isfinite(m)):
+                raise ValueError(f"cost centre must be {self.nz} finite numbers")
+            m = m.copy()
+            m[self.n_plant : self.n] = 0.0
+            self.centre = m
 
     def value_matrix(self) -> Array | None:
+        """``P_K`` of the current policy on the plant states (None when unexcited)."""
         sol = self.solve()
         if sol is None:
             return None
         H = P_of_theta(sol[: self.nq], self.nz)
-        T = np.vstack([np.eye(self.n), -self.K])
-        return sym(T.T @ H @ T)
+        T = np.vstack([np.eye(self.n), -self._K])
+        P = sym(T.T @ H @ T)
+        return P[: self.n_plant, : self.n_plant]
 
     def state(self) -> dict[str, Any]:
+        """JSON-able learner state for the gain store (gain, critic, centre, counters)."""
         return {"kind": self.kind, "K": self.K.tolist(), "rls": self.rls.state(),
-                "C": self.C.tolist(), "samples": self.samples, "iterations": self.iterations}
+                "D": self.D.tolist(), "samples": self.samples, "iterations": self.iterations,
+                "n_exo": self.n_exo, "centre": self.centre.tolist()}
 
     def restore(self, s: dict[str, Any]) -> None:
-        K = np.array(s["K"], dtype=np.float64).reshape(self.m, self.n)
-        C = np.array(s["C"], dtype=np.float64)
-        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(C))) or C.shape != self.C.shape:
+        """Resume from :meth:`state` output (shapes checked)."""
+        K = np.array(s["K"], dtype=np.float64).reshape(self.m, self.n_plant)
+        D = np.array(s["D"], dtype=np.float64)
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))) or D.shape != self.D.shape:
             raise ValueError("stored learner state is not finite or has the wrong shape")
+        if int(s.get("n_exo", 0)) != self.n_exo:
+            raise ValueError("stored critic has another set of exogenous inputs")
         rls = QRRLS.from_state(s["rls"])
         if rls.n != self.nf:
             raise ValueError("stored critic has the wrong size")
-        self.K, self.C, self.rls = K, C, rls
+        centre = np.array(s.get("centre", np.zeros(self.nz)), dtype=np.float64).reshape(-1)
+        if centre.shape != (self.nz,) or not np.all(np.isfinite(centre)):
+            raise ValueError("stored cost centre has the wrong shape")
+        self.K, self.D, self.rls, self.centre = K, D, rls, centre
         self.samples = int(s.get("samples", 0))
         self.iterations = int(s.get("iterations", 0))
         self.since_policy = 0

@@ -55,8 +55,11 @@ def time_to_formation(t: np.ndarray, e: np.ndarray) -> float:
     return float(t[idx[-1] + 1]) if idx.size else float(t[0])
 
 
-def mock_true_gain(cfg_path: Path) -> np.ndarray | None:
-    """Riccati gain of sitl_mock's true vertical model (default SIM_* parameters)."""
+def mock_true_gain(cfg_path: Path, mass_pct: float = 0.0) -> np.ndarray | None:
+    """Riccati gain of sitl_mock's true vertical model (default SIM_* parameters; with
+    ``mass_pct`` = SIM_MASS_PCT the vehicle whose mass changed: the mock's autopilot keeps
+    the nominal mass, so the commanded acceleration acts ``m0/m`` times, and drag is per
+    the true mass)."""
     try:
         from sitl_mock.params import PARAM_BY_NAME
         from swarm_service import config
@@ -68,11 +71,16 @@ def mock_true_gain(cfg_path: Path) -> np.ndarray | None:
     pr = build_problem(cfg)
     A = pr.A.copy()
     B = pr.B.copy()
-    A[0, 0] = -PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default
+    scale = 1.0 / (1.0 + mass_pct / 100.0)  # m0 / m
+    A[0, 0] = -PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default \
+        * scale
     if A.shape[0] == 3:
+        A[0, 2] = scale
         tau = PARAM_BY_NAME["SIM_ACT_TAU"].default
         A[2, 2] = -1.0 / tau
         B[2, 0] = pr.b / tau
+    else:
+        B = B * scale
     true = pr.with_(A=A, B=B)
     return np.asarray(dare(*true.discrete, true.Qd, true.Rd).K)
 

@@ -9,6 +9,7 @@ quoted in the README's reliability section.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import selectors
@@ -449,49 +450,69 @@ def test_kill_9_follower_is_restarted_by_the_supervisor_and_resumes_its_gain(
     assert "warning: GUID_TIMEOUT" not in (logs / f"{who}.log").read_text()
 
 
-def test_a_30_percent_payload_drop_is_taken_out_and_the_learner_reports_what_it_did(
+def test_a_30_percent_payload_drop_is_detected_identified_and_the_learner_readapts(
         tmp_path: Path, procs: Procs) -> None:
     """f1 loses 30 % of its mass in flight (SIM_MASS_PCT = -30).  The mock's autopilot keeps
-    its nominal mass, so for the agent the vehicle suddenly climbs harder (b x 1.43) and is
-    pushed up by a constant 4.2 m/s^2 that the internal model has to take out.
+    its nominal mass, so for the agent the vehicle suddenly answers its commands 1.43 times
+    as much and is pushed up by a constant 4.2 m/s^2.
 
-    What the agent does about it, measured: the integrators take the disturbance out (within
-    3-34 s, depending on the gain learned before); the critic, fed data from before and after
-    the change, leaves its trust region, so learning freezes on the last accepted gain and
-    restarts with a fresh critic 10 s later (up to three times).  The restarted critic rarely
-    yields a candidate that passes the guard within 35 s (once in five runs; see the README's
-    limits); the test pins down that nothing unsafe happens meanwhile."""
+    What must happen: the filter's disturbance estimate steps and the agent says the vehicle
+    changed within a second, freezing learning (the critic's old and new data disagree); it
+    identifies the new vehicle (input gain and disturbance) from the velocity increments of
+    the next 5-10 s, re-bases the guard on it and restarts the critic centred on the new
+    operating point; the learner then accepts gains for the new vehicle, which end within
+    the e2e tolerance of its Riccati gain; the formation is back within bounds meanwhile."""
+    from swarm_service.ops.report import mock_true_gain
+
     sw = Swarm(tmp_path, procs, seed=7).start()
     sw.wait_flown(35.0)
     t_change = set_vehicle_param(sw.gcs_port("f1"), 2, "SIM_MASS_PCT", -30.0)
-    sw.wait_flown(35.0 + 35.0, timeout_s=120)
+    sw.wait_flown(35.0 + 45.0, timeout_s=120)
     sw.stop()
     f1 = sw.recs("f1")
     before = rms_error(f1, t_change - 10.0, t_change)
     peak = peak_error(f1, t_change, t_change + 10.0)
-    after = rms_error(f1, t_change + 20.0, t_change + 35.0)
+    after = rms_error(f1, t_change + 25.0, t_change + 45.0)
     tel = telemetry(f1, t_change)
     back = back_in_formation(f1, t_change)
-    gains_after = [g for g in accepted_gains(f1) if g["t"] > t_change]
-    frozen = [r for r in f1 if r["type"] == "learner_frozen" and r["t"] > t_change]
-    restarts = [r for r in f1 if r["type"] == "learner_restarted" and r["t"] > t_change]
+    change = first(f1, t_change, type="plant_change")
+    ident = first(f1, t_change, type="plant_identified")
+    gains_after = [g for g in accepted_gains(f1) if g["t"] > ident["t"]]
+    K_new_true = mock_true_gain(sw.cfg, mass_pct=-30.0)
+    K_old_true = mock_true_gain(sw.cfg)
+    assert K_new_true is not None and K_old_true is not None
     K_end = np.array(tel[-1]["K"])
-    print(f"mass -30 %: RMS {before * 100:.2f} cm before, peak {peak * 100:.1f} cm in the 10 s "
-          f"after, back in formation (3 s RMS within 5 cm) after {back} s, RMS "
-          f"{after * 100:.2f} cm from "
-          f"20 s to 35 s after; {len(gains_after)} gain updates accepted after the change; "
-          f"learning frozen {len(frozen)}x ({', '.join(r['reason'] for r in frozen)}), "
-          f"restarted {len(restarts)}x; final K {np.round(K_end, 3).tolist()}")
-    assert back is not None and back <= 40.0
+    K_change = np.array(gain_in_use(f1, t_change))
+    err_end = float(np.linalg.norm(K_end - K_new_true) / np.linalg.norm(K_new_true))
+    err_change = float(np.linalg.norm(K_change - K_new_true) / np.linalg.norm(K_new_true))
+    first_update = gains_after[0]["t"] - t_change if gains_after else None
+    print(f"mass -30 %: detected after {change['t'] - t_change:.2f} s (disturbance "
+          f"{change['reference_mps2']:+.2f} -> {change['disturbance_mps2']:+.2f} m/s^2); "
+          f"identified after {ident['t'] - t_change:.1f} s: input gain "
+          f"{ident['input_gain']:.3f} (true 1.429), disturbance "
+          f"{ident['disturbance_mps2']:+.2f} m/s^2 (true +4.20) from {ident['samples']} "
+          f"samples; first update for the new vehicle {first_update} s after the change, "
+          f"{len(gains_after)} accepted; gain error to the new vehicle's Riccati gain "
+          f"{err_change:.3f} at the change, {err_end:.3f} at the end; formation RMS "
+          f"{before * 100:.2f} cm before, peak {peak * 100:.1f} cm in the 10 s after, back "
+          f"in formation after {back} s, RMS {after * 100:.2f} cm from 25 s to 45 s after; "
+          f"final K {np.round(K_end, 3).tolist()} (new vehicle "
+          f"{np.round(K_new_true, 3).tolist()})")
+    assert change["t"] - t_change <= 1.5
+    assert ident["fitted"] and ident["input_gain"] == pytest.approx(1 / 0.7, rel=0.1)
+    assert ident["disturbance_mps2"] == pytest.approx(0.3 / 0.7 * 9.81, rel=0.15)
+    assert 0.0 < ident["t"] - change["t"] <= 11.0
+    assert gains_after and first_update is not None and first_update <= 40.0
+    assert err_end <= READAPT_GAIN_TOLERANCE
+    assert back is not None and back <= 30.0
     assert after <= MASS_CHANGE_BOUND_M
     assert not [r for r in f1 if r["type"] == "land" and r["t"] < tel[-1]["t"] - 1]
-    if not gains_after:
-        # no update after the change: the flown gain is the last one accepted before it, and
-        # the learner said why it stopped
-        last = [g["new_K"] for g in accepted_gains(f1) if g["t"] <= t_change]
-        np.testing.assert_allclose(K_end, last[-1] if last else tel[0]["K"])
-        assert frozen and all(r["reason"] in ("p_diverged", "rejections") for r in frozen)
+    # the new vehicle's model is stored with the gain: a restart resumes it
+    stored = json.loads((tmp_path / "state" / "f1" / "gain.json").read_text())
+    assert stored["payload"]["estimator"]["input_gain"] == pytest.approx(ident["input_gain"])
 
 
-MASS_CHANGE_BOUND_M = 0.075
-"""Formation RMS 20-35 s after a 30 % payload drop (measured 4.2-5.7 cm)."""
+MASS_CHANGE_BOUND_M = 0.05
+"""Formation RMS 25-45 s after a 30 % payload drop."""
+READAPT_GAIN_TOLERANCE = 0.5
+"""The e2e test's tolerance, against the *new* vehicle's Riccati gain."""

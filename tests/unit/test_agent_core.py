@@ -387,30 +387,38 @@ def _drain(w, n):
     return events
 
 
-def test_a_critic_leaving_the_p_trust_region_freezes_learning_at_once():
+def test_a_critic_leaving_the_p_trust_region_is_rejected_and_three_in_a_row_freeze():
+    """One candidate far outside the trust region is only rejected (a fresh critic's first
+    candidate often is); ``p_diverged_after`` of them in a row freeze learning."""
     pr = altitude()
     Ad, Bd = pr.discrete
     nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
     K0 = initial_gain(pr, discrete=True)
+    far = _fake_candidate(nominal.K, nominal.P * 40.0)
     script = [_fake_candidate(nominal.K, nominal.P * 1.05),       # fine: accepted
-              _fake_candidate(nominal.K, nominal.P * 40.0),       # P far out: freeze
+              far,                                               # rejected, counted
+              _fake_candidate(nominal.K, nominal.P * 1.02),       # fine: the count restarts
+              far, far, far,                                     # the third freezes
               _fake_candidate(nominal.K, nominal.P)]              # never looked at
     w = LearnerWorker(_ScriptedLearner(K0, script), Ad, Bd, GuardLimits(), 1.0,
                       time.monotonic, reference_P=nominal.P, p_trust_region=10.0,
-                      queue_size=10)
+                      queue_size=10, p_diverged_after=3)
     with w:
-        for _ in range(2):
+        events: list = []
+        for i in range(6):
             w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
-        events = _drain(w, 2)
+            events += _drain(w, i + 1)
+            if i < 5:
+                assert not w.counters.frozen, i
         w.submit(np.zeros(4), np.zeros(1), np.zeros(4))  # ignored: frozen
         time.sleep(0.05)
         events += w.poll(0.0)
-    assert [e.accepted for e in events] == [True, False]
-    assert events[1].reason == "trust_region"
+    assert [e.accepted for e in events] == [True, False, True, False, False, False]
+    assert {e.reason for e in events if not e.accepted} == {"trust_region"}
     assert w.counters.frozen and w.counters.frozen_reason == "p_diverged"
     assert w.snapshot()["frozen_reason"] == "p_diverged"
     np.testing.assert_allclose(w.K, nominal.K)  # the last accepted gain stays
-    assert w.counters.steps == 2
+    assert w.counters.steps == 6
 
 
 def test_a_non_finite_critic_freezes_and_consecutive_rejections_freeze_with_their_reason():
@@ -458,7 +466,7 @@ def test_a_frozen_learner_restarts_with_a_fresh_critic_a_bounded_number_of_times
                                       far, far])
     w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 1.0, time.monotonic,
                       reference_P=nominal.P, relearn_after_s=10.0, max_relearns=1,
-                      queue_size=10)
+                      queue_size=10, p_diverged_after=1)
 
     def one(now):
         w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
@@ -494,7 +502,7 @@ def test_an_accepted_update_renews_the_relearn_allowance():
     learner = _ResettableLearner(K0, [far, good, far])
     w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 1.0, time.monotonic,
                       reference_P=nominal.P, relearn_after_s=1.0, max_relearns=1,
-                      queue_size=10)
+                      queue_size=10, p_diverged_after=1)
     with w:
         for now in (0.0, 2.0, 3.0):
             w.poll(now)

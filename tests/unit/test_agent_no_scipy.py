@@ -74,10 +74,12 @@ def test_building_and_stepping_a_follower_loads_no_scipy(tmp_path):
         rng = np.random.default_rng(1)
         Ad, Bd = a.pr.discrete
         xi, proposals = rng.normal(size=a.pr.n), 0
+        v = np.zeros(lr.n_exo)  # the formation point's climb rate (exogenous input)
         for k in range(600):
             u = -lr.K @ xi + 0.3 * rng.normal(size=1)
             xi_next = Ad @ xi + Bd @ u + 1e-3 * rng.normal(size=a.pr.n)
-            c = lr.observe(xi, u, xi_next)
+            v = v + 0.01 * rng.normal(size=lr.n_exo)
+            c = lr.observe(np.concatenate([xi, v]), u, np.concatenate([xi_next, v]))
             if c is not None:
                 proposals += 1
                 lr.accept(c)
