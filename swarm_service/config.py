@@ -134,6 +134,10 @@ class LearnerConfig:
     """A candidate whose P is farther than this (relative, Frobenius) from the model's
     Riccati P is rejected; ``p_diverged_after`` of them in a row freeze learning."""
     p_diverged_after: int = 3
+    restart_after_rejections: int = 10
+    """A critic that proposed this many rejected candidates in a row is replaced by a fresh
+    one (the gain in use flies on; counts as a restart, at most ``max_relearns`` without an
+    accepted update; 0: never)."""
     plant_change_mps2: float = 0.3
     """A step of the filter's disturbance estimate this large means the vehicle changed
     (a payload): learning freezes, the vehicle is identified anew, the critic restarts
@@ -455,6 +459,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         max_relearns=ln.get("max_relearns", "int", 3, lo=0, hi=1000),
         p_trust_region=ln.get("p_trust_region", "float", 10.0, lo=0.0, hi=1e9, lo_open=True),
         p_diverged_after=ln.get("p_diverged_after", "int", 3, lo=1, hi=1000),
+        restart_after_rejections=ln.get("restart_after_rejections", "int", 10, lo=0,
+                                        hi=100000),
         plant_change_mps2=ln.get("plant_change_mps2", "float", 0.3, lo=0.0, hi=100.0),
         plant_change_settle_s=ln.get("plant_change_settle_s", "float", 5.0, lo=0.5,
                                      hi=600.0),

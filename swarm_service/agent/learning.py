@@ -96,6 +96,10 @@ class LearnerCounters:
     frozen_reason: str = ""
     """"rejections", "p_diverged" or "plant_change" once frozen."""
     p_diverged_in_row: int = 0
+    critic_rejections: int = 0
+    """Rejections in a row from the current critic (a fresh critic starts at 0)."""
+    critic_restarts: int = 0
+    """Fresh critics started because one proposed nothing usable for too long."""
     frozen_at_s: float | None = None
     relearns: int = 0
     """Critic restarts after a freeze (reset by an accepted update)."""
@@ -111,7 +115,7 @@ class LearnerWorker:
                  queue_size: int = 4, sleep: Callable[[float], None] = time.sleep,
                  reference_P: Array | None = None, p_trust_region: float = 10.0,
                  relearn_after_s: float | None = 10.0, max_relearns: int = 3,
-                 p_diverged_after: int = 3) -> None:
+                 p_diverged_after: int = 3, restart_after_rejections: int = 0) -> None:
         self.learner = learner
         self._guard = (Ad, Bd, limits)
         """The guard's model and limits, swapped as one tuple (read by the worker thread)."""
@@ -126,6 +130,7 @@ class LearnerWorker:
         self.relearn_after_s = relearn_after_s
         self.max_relearns = max_relearns
         self.p_diverged_after = max(1, p_diverged_after)
+        self.restart_after_rejections = max(0, restart_after_rejections)
         self.K = np.array(learner.K)
         self.counters = LearnerCounters()
         self._in: queue.Queue[tuple[Array, Array, Array, float] | None] = queue.Queue(queue_size)
@@ -260,13 +265,28 @@ class LearnerWorker:
                 self.K = np.array(c.K)
                 cn.accepted += 1
                 cn.consecutive_rejections = 0
+                cn.critic_rejections = 0
                 cn.relearns = 0
             else:
                 cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
                 cn.consecutive_rejections += 1
+                cn.critic_rejections += 1
                 if cn.consecutive_rejections >= self.max_rej:
                     self._freeze("rejections", now_s)
             self._decisions.put((c, reason is None, None))
+            if (reason is not None and not cn.frozen and self.restart_after_rejections
+                    and cn.critic_rejections >= self.restart_after_rejections
+                    and cn.relearns < self.max_relearns
+                    and hasattr(self.learner, "reset")):
+                # a critic that has proposed nothing usable for this long is biased (its
+                # early data were a transient: take-off, the first approach to formation);
+                # start afresh from today's data, flying on the same gain meanwhile
+                self._decisions.put((None, False, None))
+                cn.relearns += 1
+                cn.relearns_total += 1
+                cn.critic_restarts += 1
+                cn.critic_rejections = 0
+                cn.p_diverged_in_row = 0
             events.append(GainEvent(
                 t_s=now_s, accepted=reason is None, reason=reason or "accepted",
                 old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
@@ -297,6 +317,7 @@ class LearnerWorker:
         cn.relearns_total += 1
         cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
         cn.consecutive_rejections = 0
+        cn.critic_rejections = 0
         cn.p_diverged_in_row = 0
 
     def _freeze(self, why: str, now_s: float) -> None:
@@ -318,6 +339,7 @@ class LearnerWorker:
         self._decisions.put((None, False, None if centre is None else np.array(centre)))
         cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
         cn.consecutive_rejections = 0
+        cn.critic_rejections = 0
         cn.p_diverged_in_row = 0
         cn.relearns = 0
 
@@ -332,4 +354,5 @@ class LearnerWorker:
         return {"steps": cn.steps, "deadline_misses": cn.deadline_misses,
                 "accepted": cn.accepted, "rejected": dict(cn.rejected),
                 "dropped_samples": cn.dropped_samples, "frozen": cn.frozen,
+                "critic_restarts": cn.critic_restarts,
                 "frozen_reason": cn.frozen_reason, "relearns": cn.relearns_total}

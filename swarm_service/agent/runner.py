@@ -210,6 +210,7 @@ class Agent:
         self._was_flying = True
         self._reported_frozen = False
         self._frozen_reason = ""
+        self._critic_restarts_seen = 0
         self._last_reopen_s = -math.inf
         self.link_recoveries = 0
         self.implausible_leader_states = 0
@@ -469,7 +470,8 @@ class Agent:
                 reference_P=self.P_star, p_trust_region=cfg.learner.p_trust_region,
                 relearn_after_s=cfg.learner.relearn_after_s or None,
                 max_relearns=cfg.learner.max_relearns,
-                p_diverged_after=cfg.learner.p_diverged_after)
+                p_diverged_after=cfg.learner.p_diverged_after,
+                restart_after_rejections=cfg.learner.restart_after_rejections)
 
     def _rebase_references(self, beta: float) -> None:
         """The Riccati gain and value of the vehicle with input gain ``β``: the guard's
@@ -702,6 +704,13 @@ class Agent:
                     if ev.accepted:
                         self.follower.set_gain(np.array(ev.new_K))
                 snap = self.worker.counters
+                if snap.critic_restarts > self._critic_restarts_seen:
+                    self._critic_restarts_seen = snap.critic_restarts
+                    self.log.write("learner_restarted", relearns=snap.relearns_total,
+                                   after="rejections_in_a_row")
+                    self.progress(f"{me.id}: {cfg.learner.restart_after_rejections} candidates "
+                                  "in a row rejected; a fresh critic starts (flying on "
+                                  f"{np.round(self.follower.K, 4).tolist()})")
                 if self._reported_frozen and not snap.frozen:
                     self._reported_frozen = False
                     why = self._frozen_reason

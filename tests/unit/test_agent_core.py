@@ -510,3 +510,27 @@ def test_an_accepted_update_renews_the_relearn_allowance():
             _drain(w, w.counters.steps + 1)
         w.poll(5.0)
     assert learner.resets == 2 and w.counters.accepted == 1 and not w.counters.frozen
+
+
+def test_a_critic_rejected_too_often_in_a_row_is_replaced_and_the_gain_flies_on():
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+    K0 = initial_gain(pr, discrete=True)
+    notpd = _fake_candidate(nominal.K, -nominal.P)
+    good = _fake_candidate(nominal.K, nominal.P)
+    learner = _ResettableLearner(K0, [notpd] * 3 + [notpd] * 3 + [good] + [notpd] * 3)
+    w = LearnerWorker(learner, Ad, Bd, GuardLimits(), 1.0, time.monotonic,
+                      max_consecutive_rejections=100, restart_after_rejections=3,
+                      max_relearns=1, queue_size=20)
+    with w:
+        for i in range(10):
+            w.submit(np.zeros(4), np.zeros(1), np.zeros(4))
+            _drain(w, i + 1)
+        w.submit(np.zeros(4), np.zeros(1), np.zeros(4))  # lets the worker apply decisions
+        _drain(w, 11)
+    # 3 rejections: a fresh critic; 3 more: no second restart (max_relearns=1 without an
+    # accepted update); the accepted update renews the allowance; 3 more: a restart again
+    assert learner.resets == 2 and w.counters.critic_restarts == 2
+    assert not w.counters.frozen and w.counters.accepted == 1
+    np.testing.assert_allclose(w.K, nominal.K)
