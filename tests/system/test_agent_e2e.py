@@ -92,7 +92,7 @@ def true_riccati_gain() -> np.ndarray:
 GAIN_TOLERANCE = 0.5
 """Stated tolerance: after 80 s of flight under the mock's default noise, lag, drag and gusts
 the learned gain is within 50 % (relative Frobenius) of the true Riccati gain and closer to it
-than the initial gain K0 (which is ~84 % off).  Measured runs: 3 % to 17 %, one run at 96 %
+than the initial gain K0 (which is 57 % off).  Measured runs: 3 % to 17 %, one run at 96 %
 before the reference trust region existed (see the issue note)."""
 
 
