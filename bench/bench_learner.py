@@ -118,11 +118,14 @@ def _agent_learner(repeat: int) -> dict[str, object]:
     Ad, Bd = pr.discrete
     rng = np.random.default_rng(2)
     xi = rng.normal(size=pr.n) * 0.1
+    n_exo = int(getattr(lr, "n_exo", 0))  # the formation point's climb rate, as the agent
+    v = np.zeros(n_exo)                   # gives it (held over each step)
     steps = []
     for _ in range(max(repeat // 5, 200)):
         u = -lr.K @ xi + 0.2 * rng.normal(size=1)
         xn = Ad @ xi + Bd @ u + 1e-3 * rng.normal(size=pr.n)
-        steps.append((xi, u, xn))
+        v = v + 0.01 * rng.normal(size=n_exo)
+        steps.append((np.concatenate([xi, v]), u, np.concatenate([xn, v])))
         xi = xn if np.linalg.norm(xn) < 5 else rng.normal(size=pr.n) * 0.1
     proposals = 0
     us = []
