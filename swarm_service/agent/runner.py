@@ -439,15 +439,13 @@ class Agent:
             self.plant_monitor = build_plant_monitor(cfg, pr, est)
             if self.plant_monitor is not None:
                 self.plant_monitor.restart(0.0)  # the filter converges first
+        self.follower.initialise(meas)
         beta, dist = self._plant_model
         if est is not None and (beta, dist) != (1.0, 0.0):
-            est.set_model(beta)
+            est.set_model(beta, dist)  # after initialise: the filter state exists to take d
             self._rebase_references(beta)
             self.progress(f"{me.id}: resumed the identified vehicle: input gain {beta:.3f}, "
                           f"disturbance {dist:+.2f} m/s²")
-        self.follower.initialise(meas)
-        if est is not None and est.has_disturbance:
-            est.set_model(beta, dist)
         if learner is not None:
             deadline = cfg.learner.deadline_s or 0.5 * cfg.timing.period_s
             Ad, Bd = self.guard_model
@@ -489,14 +487,12 @@ class Agent:
     def _plant_watch(self, t: float, out: Any, meas: VerticalState, regular: bool) -> None:
         """Feed the payload-change monitor one tick and act on what it says."""
         mon, fc, me = self.plant_monitor, self.follower, self.me
-        if mon is None or fc is None or fc.estimator is None or fc.estimator.x is None \
-                or self.worker is None:
+        est = fc.estimator if fc is not None else None
+        if mon is None or est is None or est.x is None or self.worker is None:
             return
         if not regular:
             mon.gap()
             return
-        est = fc.estimator
-        assert est.x is not None
         z = (np.concatenate([out.sample[0], out.sample[1]]) if out.sample is not None
              else None)
         ev = mon.feed(t, est.disturbance, float(est.x[2]), out.u, meas.climb_rate_mps, z)

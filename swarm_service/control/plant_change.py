@@ -94,7 +94,9 @@ class PlantChangeMonitor:
         self._ref: float | None = None
         self._holdoff_until = -math.inf
         self._t_detect = 0.0
-        self._rows: list[tuple[float, float]] = []
+        self._rows: deque[tuple[float, float]] = deque(
+            maxlen=round(self.cfg.settle_max_s / Ts) + 10)
+        """(φ, ΔV/Ts) since the change was seen (only collected while settling)."""
         self._prev: tuple[float, float] | None = None  # (v_meas, φ) of the previous tick
         n_still = max(2, round(1.0 / Ts))
         self._d_recent: deque[float] = deque(maxlen=n_still)
@@ -127,11 +129,9 @@ class PlantChangeMonitor:
         the learner sees it (None when the tick gave no sample)."""
         if not self.enabled or not all(map(math.isfinite, (t_s, d_hat, a_lag, u, v_meas))):
             return None
-        if self._prev is not None:
+        if self._prev is not None and self.phase is Phase.SETTLING:
             v0, phi0 = self._prev
             self._rows.append((phi0, (v_meas - v0) / self.Ts))
-            if len(self._rows) > round(self.cfg.settle_max_s / self.Ts) + 10:
-                del self._rows[0]
         self._prev = (v_meas, (self.phi_a * a_lag + self.phi_u * u) / self.Ts)
         self._d_recent.append(d_hat)
         if z is not None and np.all(np.isfinite(z)):
@@ -157,7 +157,7 @@ class PlantChangeMonitor:
 
     def _identify(self, t_s: float, d_hat: float) -> PlantIdentified:
         c = self.cfg
-        rows = np.array(self._rows[round(0.5 / self.Ts):])  # skip the first half second
+        rows = np.array(list(self._rows)[round(0.5 / self.Ts):])  # skip the first 0.5 s
         beta, d, fitted = 1.0, d_hat, False
         if len(rows) >= c.min_samples and float(np.std(rows[:, 0])) > 1e-6:
             X = np.column_stack([rows[:, 0], np.ones(len(rows))])
