@@ -46,7 +46,8 @@ def test_demo_json_summary_and_run_folder(tmp_path):
         f.write('{"t": 1, "type": "telem')
     r2 = subprocess.run([sys.executable, "-m", "swarm_service.cli", "report", str(run), "--json"],
                         capture_output=True, text=True, timeout=120)
-    assert r2.returncode == 0, r2.stderr
+    # the report's exit status says the same as the demo's (1: a follower not in formation)
+    assert r2.returncode == r.returncode, r2.stderr
     s2 = json.loads(r2.stdout)
     assert [f["id"] for f in s2["followers"]] == ["f1", "f2"]
     assert s2["followers"][0]["gain_updates_accepted"] == s["followers"][0][
