@@ -192,6 +192,7 @@ class VehicleEndpoint:
         """SYSID_THISMAV as read at boot; like ArduPilot, a change takes effect on restart."""
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, instance, 7]))
         self.link_drop_until_s = -1.0
+        self.heartbeat_drop_until_s = -1.0
         self._deferred: list[Any] = []
         self.boot_unix_us = 0
         self.dispatch: dict[str, Callable[[Link, Any], None]] = {
@@ -373,6 +374,10 @@ class VehicleEndpoint:
         if drop > 0.0:
             self.link_drop_until_s = self.now_s + drop
             p.set("SIM_LINK_DROP_S", 0.0)  # a one-shot trigger, like a button
+        hb_drop = p.get("SIM_HB_DROP_S")
+        if hb_drop > 0.0:
+            self.heartbeat_drop_until_s = self.now_s + hb_drop
+            p.set("SIM_HB_DROP_S", 0.0)
         now = self.now_s
         for link in list(self.links):
             for msg_id, due in list(link.next_due_s.items()):
@@ -381,6 +386,10 @@ class VehicleEndpoint:
                 interval = link.intervals_s[msg_id]
                 nxt = due + interval
                 link.next_due_s[msg_id] = nxt if nxt > now else now + interval
+                if msg_id == apm.MAVLINK_MSG_ID_HEARTBEAT and now < self.heartbeat_drop_until_s:
+                    link.stats.tx_lost += 1
+                    link.mav.seq = (link.mav.seq + 1) % 256
+                    continue
                 try:
                     m = self.build(msg_id)
                     if m is not None:

@@ -110,6 +110,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("SIM_LAT_MS", 0.0, F, "ms; added latency on outgoing messages"),
     _p("SIM_JIT_MS", 0.0, F, "ms; extra uniform random latency 0..J on outgoing (order kept)"),
     _p("SIM_LINK_DROP_S", 0.0, F, "s; writing T>0 drops all traffic for T s, then resets to 0"),
+    _p("SIM_HB_DROP_S", 0.0, F, "s; writing T>0 drops the periodic HEARTBEAT (only) for T s"),
     _p("SIM_TELEM_FRZ", 0, I8, "1: telemetry values frozen at their current values"),
 )
 

@@ -191,6 +191,23 @@ def test_timesync_is_answered(server: MakeServer, connect: Connect) -> None:
     assert ts.tc1 > 0
 
 
+def test_heartbeat_drop_silences_the_1hz_stream_but_not_a_requested_heartbeat(
+    server: MakeServer, connect: Connect
+) -> None:
+    srv = server(speedup=5.0)
+    c = connect(port(srv))
+    c.heartbeat()
+    c.set_interval(mav.MAVLINK_MSG_ID_SYSTEM_TIME, 10)
+    c.set_param("SIM_HB_DROP_S", 10.0)  # simulated seconds: 2 s wall
+    c.drain()
+    assert c.m.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0) is None
+    assert c.fresh("SYSTEM_TIME") is not None  # everything else still flows
+    assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HEARTBEAT) == ACCEPTED
+    assert c.wait("HEARTBEAT", timeout=0.5) is not None
+    time.sleep(1.0)  # the drop is over: the 1 Hz stream is back
+    assert c.m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5) is not None
+
+
 def test_request_message_and_autopilot_capabilities(server: MakeServer, connect: Connect) -> None:
     srv = server()
     c = connect(port(srv))
