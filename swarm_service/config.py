@@ -240,7 +240,9 @@ class TimingConfig:
     """Autopilot link lost when the position stream is older than this."""
     heartbeat_lost_s: float = 5.0
     """... or when no HEARTBEAT came for this long (1 Hz: five missed, like FS_GCS_TIMEOUT);
-    the position stream is the fast detector, HEARTBEATs carry mode and arming."""
+    the position stream is the fast detector, HEARTBEATs carry mode and arming.  From half
+    this age on, while the position stream is fresh, the agent asks for a HEARTBEAT once a
+    second (REQUEST_MESSAGE), so random loss alone rarely reaches the timeout."""
 
 
 @dataclass(frozen=True)

@@ -212,6 +212,7 @@ class Agent:
         self._frozen_reason = ""
         self._critic_restarts_seen = 0
         self._last_reopen_s = -math.inf
+        self._heartbeat_asked_s = -math.inf
         self.link_recoveries = 0
         self.implausible_leader_states = 0
         self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
@@ -583,6 +584,12 @@ class Agent:
         pos_age = link.position_age_s()
         hb_age = link.heartbeat_age_s()
         hb_fresh = hb_age <= cfg.timing.heartbeat_lost_s
+        if (pos is not None and pos_age <= cfg.timing.link_lost_s
+                and hb_age > 0.5 * cfg.timing.heartbeat_lost_s
+                and now - self._heartbeat_asked_s >= 1.0):
+            # position fresh, HEARTBEATs overdue: a lossy link, not a lost one; ask for one
+            self._heartbeat_asked_s = now
+            link.request_heartbeat()
         healthy = pos is not None and pos_age <= cfg.timing.link_lost_s and hb_fresh
         link_age = pos_age if hb_fresh else max(pos_age, cfg.timing.link_lost_s)
         if healthy != self.health.healthy:
@@ -755,7 +762,8 @@ class Agent:
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
-                           neighbour_age_s=ages,
+                           neighbour_age_s=ages, heartbeat_age_s=min(hb_age, 1e6),
+                           heartbeat_requests=link.heartbeat_requests,
                            K=(self.follower.K.ravel().tolist() if self.follower else []),
                            **self._vehicle_model(), **self._counters())
         if k % max(1, round(1 / (self.opts.telemetry_hz * period))) == 0:

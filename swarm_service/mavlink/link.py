@@ -209,6 +209,7 @@ class VehicleLink:
         self.tx_frames = 0
         self.tx_dropped = 0
         self.reconnects = 0
+        self.heartbeat_requests = 0
 
     # -- lifetime -------------------------------------------------------------------------
 
@@ -388,6 +389,7 @@ class VehicleLink:
             tx_frames=self.tx_frames,
             tx_dropped=self.tx_dropped,
             reconnects=self.reconnects,
+            heartbeat_requests=self.heartbeat_requests,
         )
         if self.verifier is not None:
             v = self.verifier.counters
@@ -510,6 +512,19 @@ class VehicleLink:
                 MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
             )
         )
+
+    def request_heartbeat(self) -> bool:
+        """Ask for one HEARTBEAT now (REQUEST_MESSAGE 0, no wait for the ACK); non-blocking.
+
+        For a lossy link whose position stream is fresh but whose 1 Hz HEARTBEATs went
+        missing: every request is one more chance to hear the mode and arming state before
+        the HEARTBEAT timeout.  ArduPilot (GCS_Common's message map) and PX4 answer it.
+        """
+        self._check_open()
+        spec = cmds.request_message(dialect.MAVLINK_MSG_ID_HEARTBEAT)
+        self.heartbeat_requests += 1
+        return self._send(self._enc.command_long_encode(
+            self.sysid, self.target_component, spec.command, 0, *spec.params))
 
     def send_target(self, target: LocalNedTarget) -> bool:
         """Send a built SET_POSITION_TARGET_LOCAL_NED; non-blocking, False if not sent."""

@@ -162,6 +162,27 @@ def test_link_speaks_as_onboard_computer_to_component_1() -> None:
         assert hb.get_header().mlen <= 9 and hb._msgbuf[0] == 0xFD  # MAVLink 2
 
 
+def test_heartbeat_request_is_request_message_0_and_the_answer_refreshes_the_age() -> None:
+    def answer(ap: FakeAutopilot, msg: dialect.MAVLink_message) -> None:
+        if msg.get_msgId() == 76 and msg.command == 512 and msg.param1 == 0:
+            ap.ack(512, 0)
+            ap.heartbeat(custom_mode=4, armed=True, delay_s=0.02)
+
+    ap = FakeAutopilot(FakeClock(), sysid=3, handler=answer)
+    with _link(ap, sysid=3) as link:
+        ap.clock.now += 3.0
+        assert link.heartbeat_age_s() == float("inf")
+        before = ap.clock.now
+        assert link.request_heartbeat()
+        assert ap.clock.now == before  # never waits for the ACK
+        (req,) = _commands(ap, 512)
+        assert (req.target_system, req.target_component, req.param1) == (3, 1, 0.0)
+        link.pause(0.1)
+        assert link.heartbeat_age_s() < 0.1
+        assert link.last_heartbeat is not None and link.last_heartbeat.armed
+        assert link.counters()["heartbeat_requests"] == 1
+
+
 def test_accel_setpoint_is_acceleration_only_with_ned_sign_and_never_waits() -> None:
     ap = FakeAutopilot(FakeClock(), sysid=2)
     limits = AccelLimits(horizontal_mps2=1.0, up_mps2=2.0, down_mps2=2.0)

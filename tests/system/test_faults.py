@@ -280,7 +280,9 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
     K_before = gain_in_use(sw.recs("f1"), t_drop)
     time.sleep(9.0)
 
-    # --- 2. f2 is partitioned from all others for 5 s
+    # --- 2. f2 is partitioned from all others for 5 s; meanwhile f1's autopilot stops its
+    # 1 Hz HEARTBEAT for 15 s (position still streams): f1 asks for HEARTBEATs instead
+    t_hb = set_vehicle_param(sw.gcs_port("f1"), 2, "SIM_HB_DROP_S", HB_DROP_S)
     t_cut = time.time()
     cut_leader.cut.set()
     cut_f1.cut.set()
@@ -314,7 +316,9 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
           f" back in formation {back} s after resuming, RMS {after * 100:.2f} cm from 3 s to "
           "8 s after")
     assert 0.0 < detect <= 1.5
-    assert 3.0 <= outage <= 5.0  # the 3 s drop, then a fresh HEARTBEAT to re-read the mode
+    # the 3 s drop, then a fresh HEARTBEAT to re-read the mode (asked for at once: the last
+    # one is older than 2.5 s); 2.9: t_drop is read on the GCS side, a little after the cut
+    assert 2.9 <= outage <= 5.0
     assert back is not None and back <= RECOVERY_S
     K_after = gain_in_use(f1, resumed["t"] + 0.5)
     later = [g["new_K"] for g in accepted_gains(f1) if t_drop <= g["t"] <= resumed["t"] + 0.5]
@@ -339,6 +343,21 @@ def test_mavlink_link_drop_and_zenoh_partition_are_detected_and_recovered(
     for aid in ("f1", "f2"):
         assert {"gain", "stop"} <= {r["type"] for r in sw.recs(aid)}
 
+    quiet = telemetry(f1, t_hb + 0.5, t_hb + HB_DROP_S)
+    asked = quiet[-1]["heartbeat_requests"] - quiet[0]["heartbeat_requests"]
+    worst = max(r["heartbeat_age_s"] for r in quiet)
+    print(f"periodic HEARTBEAT off for {HB_DROP_S:.0f} s: f1 asked for {asked} HEARTBEATs, "
+          f"oldest HEARTBEAT {worst:.2f} s (timeout 5 s), "
+          f"{sum(not r['healthy'] for r in quiet)} unhealthy ticks")
+    assert asked >= 4 and worst < 4.0
+    assert all(r["healthy"] for r in quiet)
+    assert not [r for r in f1 if r["type"] in ("failsafe", "link")
+                and t_hb <= r["t"] <= t_hb + HB_DROP_S]
+
+
+HB_DROP_S = 15.0
+"""How long f1's autopilot withholds its periodic HEARTBEAT in the link/partition test."""
+
 
 def test_twenty_percent_loss_and_50_ms_jitter_on_every_autopilot_link(tmp_path: Path,
                                                                       procs: Procs) -> None:
@@ -356,7 +375,10 @@ def test_twenty_percent_loss_and_50_ms_jitter_on_every_autopilot_link(tmp_path: 
               f"last 15 s; {len(accepted_gains(recs))} gain updates accepted; "
               f"{len(links)} link-lost events")
         assert e <= LOSSY_BOUND_M, aid
-        assert not links, aid  # the position stream at 25 Hz never goes 1 s silent at 20 %
+        # the 25 Hz position stream never goes 1 s silent at 20 % loss, and five 1 Hz
+        # HEARTBEATs lost in a row (p = 0.2^5 per second, ~3 % of runs before the agent asked
+        # for overdue HEARTBEATs) no longer reach the 5 s timeout
+        assert not links, aid
 
 
 LOSSY_BOUND_M = 0.08
