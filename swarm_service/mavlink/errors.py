@@ -44,6 +44,11 @@ class TelemetryRejected(MavlinkError, ValueError):
     """A decoded message carries a value we refuse to trust (NaN/inf); names the field."""
 
 
+class TelemetryImplausible(TelemetryRejected):
+    """A finite value no vehicle can report (a position 100 km from the EKF origin, a speed
+    above 300 m/s): a corrupted or forged frame, dropped before it reaches the filter."""
+
+
 class LinkError(MavlinkError, ConnectionError):
     """The transport could not be opened, or broke."""
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
-from swarm_service.mavlink.errors import TelemetryRejected
+from swarm_service.mavlink.errors import TelemetryImplausible, TelemetryRejected
 from swarm_service.mavlink.telemetry import Telemetry, decode
 
 MAGIC_V1 = 0xFE
@@ -47,6 +47,8 @@ class FrameCounters:
     """CRC-valid frames pymavlink could not unpack."""
     rejected_nonfinite: int = 0
     """Decoded telemetry dropped for NaN/inf values or untrustworthy fields."""
+    rejected_implausible: int = 0
+    """Decoded LOCAL_POSITION_NED dropped for a finite but impossible position or speed."""
     signature_rejected: int = 0
     """Frames dropped by signing: unsigned, bad signature, replayed or stale timestamp."""
     overflow_bytes: int = 0
@@ -212,6 +214,9 @@ class FrameDecoder:
                 continue
             try:
                 telemetry = decode(msg)
+            except TelemetryImplausible:
+                self.counters.rejected_implausible += 1
+                continue
             except TelemetryRejected:
                 self.counters.rejected_nonfinite += 1
                 continue

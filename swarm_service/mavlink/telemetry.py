@@ -3,8 +3,9 @@
 SI units and up-positive vertical axes, with the unit in each field name.  ``decode(msg)``
 dispatches on the numeric message id (never on type-name strings) and returns one of the
 frozen dataclasses below, ``None`` for message ids we do not decode, and raises
-:class:`TelemetryRejected` (naming message and field) when a float is NaN or infinite; the link
-counts those as dropped.  Every value carries the sender's ``sysid``/``compid`` so a caller can
+:class:`TelemetryRejected` (naming message and field) when a float is NaN or infinite, or
+:class:`TelemetryImplausible` for a LOCAL_POSITION_NED no vehicle can report; the link counts
+those as dropped.  Every value carries the sender's ``sysid``/``compid`` so a caller can
 tell the autopilot from other systems on the same link.
 """
 
@@ -15,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from swarm_service.mavlink.errors import TelemetryRejected
+from swarm_service.mavlink.errors import TelemetryImplausible, TelemetryRejected
 
 # Message ids (MAVLink common.xml / ardupilotmega.xml).  Spelled out so dispatch does not
 # depend on the dialect module; a test checks them against pymavlink.
@@ -420,18 +421,35 @@ def _heartbeat(m: MavMessage, sysid: int, compid: int) -> Heartbeat:
     )
 
 
+MAX_LOCAL_POSITION_M = 1.0e5
+"""|x|, |y|, |z| of LOCAL_POSITION_NED beyond this (100 km from the EKF origin) is dropped."""
+MAX_LOCAL_SPEED_MPS = 300.0
+"""|vx|, |vy|, |vz| beyond this is dropped (finite float32 junk reaches 3e38)."""
+
+
+def _bounded(name: str, field: str, value: float, bound: float) -> float:
+    if abs(value) > bound:
+        raise TelemetryImplausible(f"{name}.{field} = {value:.6g} is beyond ±{bound:g}")
+    return value
+
+
 def _local_position(m: MavMessage, sysid: int, compid: int) -> LocalPosition:
     n = "LOCAL_POSITION_NED"
+    x, y, z, vx, vy, vz = (_f(m, n, f) for f in ("x", "y", "z", "vx", "vy", "vz"))
+    for f, v in (("x", x), ("y", y), ("z", z)):  # non-finite first, then impossible
+        _bounded(n, f, v, MAX_LOCAL_POSITION_M)
+    for f, v in (("vx", vx), ("vy", vy), ("vz", vz)):
+        _bounded(n, f, v, MAX_LOCAL_SPEED_MPS)
     return LocalPosition(
         sysid=sysid,
         compid=compid,
         time_boot_s=_i(m, "time_boot_ms") / 1000.0,
-        north_m=_f(m, n, "x"),
-        east_m=_f(m, n, "y"),
-        altitude_m=-_f(m, n, "z"),
-        v_north_mps=_f(m, n, "vx"),
-        v_east_mps=_f(m, n, "vy"),
-        climb_rate_mps=-_f(m, n, "vz"),
+        north_m=x,
+        east_m=y,
+        altitude_m=-z,
+        v_north_mps=vx,
+        v_east_mps=vy,
+        climb_rate_mps=-vz,
     )
 
 

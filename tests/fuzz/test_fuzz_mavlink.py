@@ -53,15 +53,20 @@ def test_decoded_messages_with_random_fields_are_typed_or_dropped_as_non_finite(
     msgid: int, seed: int, v1: bool
 ) -> None:
     """Oracle: a decoded message is dropped (``rejected_nonfinite``) exactly when a float the
-    decoder reads is NaN/inf; otherwise it comes out typed with the wire values converted."""
+    decoder reads is NaN/inf; else a LOCAL_POSITION_NED beyond 100 km or 300 m/s is dropped
+    as ``rejected_implausible``; otherwise it comes out typed with the wire values converted."""
     msg = random_message(msgid, random.Random(seed), nasty_p=0.15)
     d = FrameDecoder()
     out = d.feed(pack(msg, sysid=SYSID, compid=1, v1=v1))
     bad = has_nonfinite_decoded_float(msg)
+    odd = not bad and msgid == tm.MSG_ID_LOCAL_POSITION_NED and (
+        max(abs(_f32(getattr(msg, f))) for f in ("x", "y", "z")) > tm.MAX_LOCAL_POSITION_M
+        or max(abs(_f32(getattr(msg, f))) for f in ("vx", "vy", "vz")) > tm.MAX_LOCAL_SPEED_MPS)
     c = d.counters
-    assert (c.rejected_nonfinite, c.frames_ok, c.crc_errors, c.decode_errors) == (
-        (1, 0, 0, 0) if bad else (0, 1, 0, 0))
-    if bad:
+    assert (c.rejected_nonfinite, c.rejected_implausible, c.frames_ok, c.crc_errors,
+            c.decode_errors) == ((1, 0, 0, 0, 0) if bad else (0, 1, 0, 0, 0) if odd
+                                 else (0, 0, 1, 0, 0))
+    if bad or odd:
         assert out == []
         return
     ((frame, t),) = out

@@ -4,7 +4,8 @@ over Zenoh on loopback, and while they fly
 (a) the follower's MAVLink input (through a TCP proxy in this test) gets random bytes, torn
     and concatenated frames, bad CRCs, unknown ids and CRC-valid frames with random payloads
     (MAVLink 1 and 2, CRC_EXTRA right) for every id the agent decodes, including its own
-    autopilot's sysid with NaN/inf positions;
+    autopilot's sysid with NaN/inf positions and with finite positions beyond 100 km or speeds
+    beyond 300 m/s;
 (b) both agents' Zenoh keys get garbage, wrong versions, NaN/inf, oversize vectors, replayed
     and out-of-order sequence numbers, another agent's id and unknown senders.
 
@@ -72,6 +73,7 @@ class MavlinkGarbage:
     def __init__(self, seed: int) -> None:
         self.rng = random.Random(seed)
         self.nan_frames = 0
+        self.implausible_frames = 0
         self.crc_valid_frames = 0
         self._seq = 0
         genuine = [
@@ -87,7 +89,7 @@ class MavlinkGarbage:
         out: list[bytes] = []
         for _ in range(rng.randrange(2, 6)):
             self._seq += 1
-            kind = rng.randrange(7)
+            kind = rng.randrange(8)
             if kind == 0:  # line noise with start markers
                 b = bytearray(rng.randbytes(rng.randrange(1, 200)))
                 for _ in range(rng.randrange(4)):
@@ -122,6 +124,13 @@ class MavlinkGarbage:
                 out.append(crc_frame(32, rng.randbytes(28), sysid=FOLLOWER_SYSID,
                                      crc_ok=False))
                 out.append(b"\xfd\x05\x00\x00\x01\x02\x01" + rng.randbytes(3) + b"\x00" * 7)
+            elif kind == 7:  # own sysid, a position or speed no vehicle has (finite junk)
+                field = rng.choice(("x", "y", "z", "vx", "vy", "vz"))
+                big = 10.0 ** rng.uniform(5.2 if field in "xyz" else 2.6, 38.0)
+                msg = random_message(32, rng, nasty_p=0.0, **{field: rng.choice((-1, 1)) * big})
+                out.append(pack(msg, sysid=FOLLOWER_SYSID, compid=1, seq=self._seq))
+                self.implausible_frames += 1
+                self.crc_valid_frames += 1
             else:  # any dialect id, random payload (reaches pymavlink's unpacker)
                 mid = rng.choice(sorted(dialect_ids()))
                 out.append(crc_frame(mid, rng.randbytes(rng.randrange(1, 256)),
@@ -404,11 +413,15 @@ def test_agents_under_mavlink_and_zenoh_fuzz_keep_rate_count_drops_and_keep_thei
             report["f1_mavlink_rx"] = {k: v for k, v in mav.items() if v}
             report["injected"] = dict(bytes=proxy.injected_bytes, chunks=proxy.injected_chunks,
                                       crc_valid_frames=garbage.crc_valid_frames,
-                                      nan_frames=garbage.nan_frames, zenoh_to_f1=sent_to_f1,
+                                      nan_frames=garbage.nan_frames,
+                                      implausible_frames=garbage.implausible_frames,
+                                      zenoh_to_f1=sent_to_f1,
                                       zenoh_to_leader=sent_to_leader)
             print(report)
             # every NaN/inf frame from the vehicle's own sysid was dropped, the rest counted
             assert mav["rejected_nonfinite"] >= garbage.nan_frames > 100, report
+            # ... and every finite but impossible position from it (100 km, 300 m/s bounds)
+            assert mav["rejected_implausible"] >= garbage.implausible_frames > 100, report
             assert report["f1"]["mavlink_dropped"] > garbage.nan_frames, report
             assert mav["bytes_discarded"] > 10_000 and mav["foreign_frames"] > 100, report
             # the genuine position stream kept coming through the noise

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import struct
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as dialect
@@ -65,6 +66,16 @@ def test_mavlink1_frame_without_extension_fields_decodes() -> None:
     assert len(out) == 1
     ack = out[0]
     assert isinstance(ack, CommandAck) and (ack.command, ack.result) == (400, 4)
+
+
+def test_finite_but_impossible_local_position_is_dropped_as_implausible() -> None:
+    d = FrameDecoder()
+    far = dialect.MAVLink_local_position_ned_message(0, 0, 0, -3.0e38, 0, 0, 0).pack(MAV)
+    fast = dialect.MAVLink_local_position_ned_message(0, 0, 0, -2.0, 0, 0, 400.0).pack(MAV)
+    ok = dialect.MAVLink_local_position_ned_message(0, 9.0e4, 0, -2.0, 0, 0, -250.0).pack(MAV)
+    out = _telemetry(d, far + fast + ok)
+    assert len(out) == 1 and out[0].north_m == pytest.approx(9.0e4)
+    assert (d.counters.rejected_implausible, d.counters.rejected_nonfinite) == (2, 0)
 
 
 def test_nan_payload_with_valid_crc_is_counted_as_rejected() -> None:
