@@ -210,6 +210,7 @@ class VehicleLink:
         self.tx_dropped = 0
         self.reconnects = 0
         self.heartbeat_requests = 0
+        self.foreign_positions = 0
 
     # -- lifetime -------------------------------------------------------------------------
 
@@ -335,6 +336,10 @@ class VehicleLink:
                 self.last_heartbeat = t
                 self._heartbeat_t = now
         elif isinstance(t, LocalPosition):
+            if t.compid != self.target_component:
+                # a gimbal, camera or companion on the vehicle's sysid: not the EKF's estimate
+                self.foreign_positions += 1
+                return
             self.last_position = t
             self._position_t = now
             self._position_unused = True
@@ -390,6 +395,7 @@ class VehicleLink:
             tx_dropped=self.tx_dropped,
             reconnects=self.reconnects,
             heartbeat_requests=self.heartbeat_requests,
+            foreign_positions=self.foreign_positions,
         )
         if self.verifier is not None:
             v = self.verifier.counters
@@ -406,11 +412,11 @@ class VehicleLink:
 
     def rx_dropped(self) -> int:
         """Received frames dropped as bad: CRC errors, unknown ids, impossible headers,
-        undecodable or non-finite payloads, refused signatures (line noise bytes between
-        frames are in ``bytes_discarded``, not here)."""
+        undecodable, non-finite or implausible payloads, refused signatures (line noise bytes
+        between frames are in ``bytes_discarded``, not here)."""
         c = self._decoder.counters
         return (c.crc_errors + c.unknown_msgid + c.bad_header + c.decode_errors
-                + c.rejected_nonfinite + c.signature_rejected)
+                + c.rejected_nonfinite + c.rejected_implausible + c.signature_rejected)
 
     # -- identity -------------------------------------------------------------------------
 

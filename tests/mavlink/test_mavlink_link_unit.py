@@ -183,6 +183,18 @@ def test_heartbeat_request_is_request_message_0_and_the_answer_refreshes_the_age
         assert link.counters()["heartbeat_requests"] == 1
 
 
+def test_a_position_from_another_component_of_the_vehicle_is_not_the_vehicle_position() -> None:
+    ap = FakeAutopilot(FakeClock(), sysid=4)
+    gimbal = dialect.MAVLink(None, 4, 154)
+    with _link(ap, sysid=4) as link:
+        ap.emit_bytes(dialect.MAVLink_local_position_ned_message(0, 9, 9, -9, 0, 0, 0)
+                      .pack(gimbal))
+        ap.emit(dialect.MAVLink_local_position_ned_message(0, 1, 2, -3, 0, 0, 0))
+        link.pause(0.05)
+        assert link.last_position is not None and link.last_position.altitude_m == 3.0
+        assert link.counters()["foreign_positions"] == 1
+
+
 def test_accel_setpoint_is_acceleration_only_with_ned_sign_and_never_waits() -> None:
     ap = FakeAutopilot(FakeClock(), sysid=2)
     limits = AccelLimits(horizontal_mps2=1.0, up_mps2=2.0, down_mps2=2.0)
