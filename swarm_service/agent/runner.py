@@ -59,6 +59,7 @@ from swarm_service.control.plant_change import (
 from swarm_service.control.qr_solver import QRBatchLearner
 from swarm_service.control.riccati import dare
 from swarm_service.errors import SwarmError
+from swarm_service.mavlink.errors import SetpointError
 
 Progress = Callable[[str], None]
 
@@ -198,6 +199,7 @@ class Agent:
         self.hold = (0.0, 0.0)
         self.last_formation_error: float | None = None
         self.setpoints_sent = 0
+        self.setpoints_refused = 0
         self.resumed_from: str | None = None
         self._rate_hist: deque[tuple[float, int]] = deque(maxlen=11)
         fs = cfg.failsafe
@@ -730,8 +732,15 @@ class Agent:
                     self.progress(f"{me.id}: learning frozen ({snap.frozen_reason}); flying the "
                                   f"last accepted gain {np.round(self.follower.K, 4).tolist()}")
         if healthy:
-            if mode.flying and link.send_accel_setpoint(a_n, a_e, a_up):
-                self.setpoints_sent += 1
+            if mode.flying:
+                try:
+                    if link.send_accel_setpoint(a_n, a_e, a_up):
+                        self.setpoints_sent += 1
+                except SetpointError as e:  # a non-finite command: never sent, never raised
+                    self.setpoints_refused += 1
+                    if self.setpoints_refused == 1:
+                        self.progress(f"{me.id}: setpoint refused ({e}); the autopilot's "
+                                      "GUID_TIMEOUT brakes if it persists")
             if now - self.health.last_heartbeat_sent >= 1.0:
                 link.send_heartbeat()
                 self.health.last_heartbeat_sent = now
@@ -808,7 +817,8 @@ class Agent:
                 "gain_updates_accepted": int(w.get("accepted", 0)),
                 "rejected_by_reason": dict(w.get("rejected", {})),
                 "learner_frozen": bool(w.get("frozen", False)),
-                "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped}
+                "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped,
+                "setpoints_refused": self.setpoints_refused}
 
     def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
                   link: Any) -> dict[str, Any]:
