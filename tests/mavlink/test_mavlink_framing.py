@@ -117,7 +117,8 @@ def test_valid_crc_frames_with_random_payloads_never_raise(
     assert out, "the trailing genuine HEARTBEAT must come through"
     assert isinstance(out[-1][1], Heartbeat)
     c = d.counters
-    assert c.frames_ok + c.decode_errors + c.rejected_nonfinite == len(frames) + 1
+    assert (c.frames_ok + c.decode_errors + c.rejected_nonfinite + c.rejected_implausible
+            == len(frames) + 1)
 
 
 @settings(max_examples=300, deadline=None)
