@@ -186,6 +186,9 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
                     report("all drones airborne; control loops running")
                 if t_end is not None and time.monotonic() >= t_end:
                     break
+                if sup.agents_finished():
+                    report("every agent has ended before the flight time; stopping")
+                    break
                 if t_end is None and time.monotonic() - t0 > 180:
                     report("not every drone got airborne within 180 s; stopping")
                     break
@@ -311,6 +314,9 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
                           + (f", run log {runlog}" if runlog is not None else ""))
             while not stop.is_set():
                 sup.poll()
+                if sup.agents_finished():
+                    _progress("every agent has ended (landed, or given up on); stopping")
+                    break
                 stop.wait(0.5)
             _progress("stopping: every drone lands first")
     finally:

@@ -5,6 +5,9 @@
   unexpectedly with exponential backoff, gives up on a crash loop (too many restarts in a
   window) and reports it, and on shutdown stops them in order: agents first (SIGTERM → they
   land and exit), then the mock; anything still alive after its grace period gets SIGKILL.
+* An agent that exits with status 0 has *finished*: it landed (on a ``land`` command, after
+  losing the leader, or because its vehicle disarmed under it) and is never restarted — a
+  restarted agent over a landed vehicle would arm it and take off again.
 """
 
 from __future__ import annotations
@@ -70,6 +73,8 @@ class Child:
     restart_times: deque[float] = field(default_factory=lambda: deque(maxlen=32))
     next_start_s: float | None = None
     gave_up: bool = False
+    finished: bool = False
+    """An agent that exited with status 0: its flight is over (it landed); not restarted."""
     exit_codes: list[int] = field(default_factory=list)
 
 
@@ -135,7 +140,7 @@ class Supervisor:
             return
         now = self.clock()
         for c in self.children:
-            if c.gave_up or c.proc is None:
+            if c.gave_up or c.finished or c.proc is None:
                 if c.proc is None and c.next_start_s is not None and now >= c.next_start_s:
                     c.next_start_s = None
                     self._spawn(c)
@@ -146,6 +151,10 @@ class Supervisor:
                 continue
             c.exit_codes.append(rc)
             c.proc = None
+            if rc == 0 and c.kind == "agent":
+                c.finished = True
+                self.report(f"{c.name} finished (status 0: its drone landed); not restarting")
+                continue
             n, window = self.crash_loop
             c.restart_times.append(now)
             recent = [t for t in c.restart_times if now - t <= window]
@@ -158,6 +167,11 @@ class Supervisor:
             c.restarts += 1
             c.next_start_s = now + delay
             self.report(f"{c.name} exited with status {rc}; restarting in {delay:.1f} s")
+
+    def agents_finished(self) -> bool:
+        """Every agent has finished its flight (exited 0) or was given up on."""
+        agents = [c for c in self.children if c.kind == "agent"]
+        return bool(agents) and all(c.finished or c.gave_up for c in agents)
 
     def alive(self, name: str) -> bool:
         c = self.child(name)

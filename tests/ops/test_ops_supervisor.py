@@ -75,6 +75,43 @@ def test_a_crashed_child_is_restarted_with_backoff_and_a_crash_loop_stops(tmp_pa
     assert any("restarting in" in m for m in messages)
 
 
+def test_an_agent_that_exits_0_has_landed_and_is_not_restarted_but_a_mock_is(tmp_path):
+    messages: list[str] = []
+    with Supervisor(report=messages.append, backoff_s=(0.1, 0.2)) as sup:
+        sup.add("f1", sleeper(0.3, 0), tmp_path / "f1.log")
+        sup.add("f2", sleeper(2.0, 0), tmp_path / "f2.log")
+        sup.add("mock", sleeper(0.3, 0), tmp_path / "mock.log", kind="mock")
+        sup.start_all(settle_s=0.1)
+        f1, f2, mock = sup.child("f1"), sup.child("f2"), sup.child("mock")
+        deadline = time.monotonic() + 10.0
+        while not f1.finished and time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.05)
+        assert f1.finished and not sup.agents_finished()  # f2 still flies
+        while not sup.agents_finished() and time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.05)
+        assert f2.finished and sup.agents_finished()
+        assert f1.restarts == f2.restarts == 0 and f1.proc is None and f2.proc is None
+        assert mock.restarts >= 1 and not mock.finished  # the mock never ends on its own
+        assert any("f1 finished (status 0" in m for m in messages)
+
+
+def test_an_agent_killed_by_a_signal_is_restarted_not_finished(tmp_path):
+    with Supervisor(backoff_s=(0.1, 0.2)) as sup:
+        c = sup.add("f1", sleeper(30), tmp_path / "f1.log")
+        sup.start_all(settle_s=0.1)
+        assert c.proc is not None
+        c.proc.kill()
+        c.proc.wait(5)
+        deadline = time.monotonic() + 5.0
+        while c.restarts == 0 and time.monotonic() < deadline:
+            sup.poll()
+            time.sleep(0.05)
+        assert c.restarts == 1 and not c.finished and c.exit_codes == [-9]
+        assert not sup.agents_finished()
+
+
 def test_stop_escalates_terminate_to_kill(tmp_path):
     stubborn = [sys.executable, "-c",
                 "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
