@@ -95,6 +95,9 @@ def _build_parser() -> argparse.ArgumentParser:
         pass
     else:
         monitor.add_parser(sub)
+        from swarm_service.ops import land
+
+        land.add_parser(sub)
     return p
 
 
@@ -176,6 +179,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from swarm_service.ops import monitor
 
             return monitor.run(args)
+        if args.cmd == "land":
+            from swarm_service.ops import land
+
+            return land.run(args)
     except SwarmError as e:
         print(f"swarm {args.cmd}: error: {e}", file=sys.stderr)
         return 2

@@ -551,8 +551,9 @@ def _members(text: str) -> tuple[str, ...]:
     return names
 
 
-def resolve_options(args: argparse.Namespace) -> MonitorOptions:
-    """Turn parsed arguments (and the config file, if any) into validated options."""
+def resolve_connection(args: argparse.Namespace) -> tuple[str, tuple[str, ...], BusConfig]:
+    """Swarm name, members and the operator's Zenoh session settings from the connection
+    options (:func:`add_connection_args`) and the config file, if any."""
     from swarm_service import config
     from swarm_service.bus import BusConfig, Mode, parse_endpoints, validate_name
 
@@ -594,16 +595,22 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
         raise ConfigError(str(e)) from None
     if args.connect:
         connect = list(args.connect)  # explicit endpoints replace the config's
-    if not args.interval_s > 0 or not math.isfinite(args.interval_s):
-        raise ConfigError(f"--interval-s: expected a number > 0, found {args.interval_s}")
-    if args.duration_s is not None and not (args.duration_s > 0
-                                            and math.isfinite(args.duration_s)):
-        raise ConfigError(f"--duration-s: expected a number > 0, found {args.duration_s}")
     from swarm_service.bus import UserPasswordAuth
 
     auth = UserPasswordAuth("operator", Path(password_file)) if password_file else None
     bus = BusConfig(mode=mode, connect=tuple(parse_endpoints(connect)),
                     multicast_scouting=False, lease_s=lease_s, auth=auth, tls=tls)
+    return swarm, members, bus
+
+
+def resolve_options(args: argparse.Namespace) -> MonitorOptions:
+    """Turn parsed arguments (and the config file, if any) into validated options."""
+    swarm, members, bus = resolve_connection(args)
+    if not args.interval_s > 0 or not math.isfinite(args.interval_s):
+        raise ConfigError(f"--interval-s: expected a number > 0, found {args.interval_s}")
+    if args.duration_s is not None and not (args.duration_s > 0
+                                            and math.isfinite(args.duration_s)):
+        raise ConfigError(f"--duration-s: expected a number > 0, found {args.duration_s}")
     return MonitorOptions(
         swarm=swarm, members=members, bus=bus, json=args.json,
         prometheus=parse_host_port(args.prometheus) if args.prometheus else None,
@@ -611,19 +618,24 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
     )
 
 
-def _configure(p: argparse.ArgumentParser) -> None:
+def add_connection_args(p: argparse.ArgumentParser, what: str = "watch") -> None:
+    """How an operator's tool finds the swarm (``swarm monitor``, ``swarm land``)."""
     p.add_argument("--config", metavar="FILE",
                    help="swarm TOML file: swarm name, members, and the agents' Zenoh listen "
                         "endpoints to connect to")
     p.add_argument("--swarm", metavar="NAME", help="swarm name (default: the config's)")
     p.add_argument("--members", metavar="A,B,C",
-                   help="agent ids to watch (required without --config)")
+                   help=f"agent ids to {what} (required without --config)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7450 (repeatable; "
                         "replaces the endpoints taken from --config)")
     p.add_argument("--password-file", metavar="FILE",
                    help="zenoh password of the user 'operator' (one line, chmod 600); default "
                         "with --config: zenoh.user_password_file with {id} = operator")
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    add_connection_args(p)
     p.add_argument("--json", action="store_true",
                    help="one JSON line per telemetry sample, gain event and liveliness change "
                         "instead of the table")

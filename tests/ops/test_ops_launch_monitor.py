@@ -1,5 +1,7 @@
 """``swarm monitor`` against a real ``swarm launch --with-mock``: every agent is seen, and the
-Prometheus endpoint serves the deadline-miss and gain-update counters."""
+Prometheus endpoint serves the deadline-miss and gain-update counters.  Then ``swarm land``
+lands f2 (the supervisor does not restart an agent that landed) and then the rest, after
+which ``swarm launch`` ends by itself."""
 
 import json
 import os
@@ -38,7 +40,8 @@ def test_monitor_sees_every_agent_of_a_launch_and_serves_prometheus(tmp_path):
     run = tmp_path / "run"
     launch = subprocess.Popen([sys.executable, "-m", "swarm_service.cli", "launch", str(cfg),
                                "--with-mock", "--run-dir", str(run), "--agent-arg=--quiet"],
-                              stderr=subprocess.DEVNULL, start_new_session=True)
+                              stderr=(tmp_path / "launch.log").open("wb"),
+                              start_new_session=True)
     mon = None
     try:
         deadline = time.monotonic() + 90
@@ -66,6 +69,29 @@ def test_monitor_sees_every_agent_of_a_launch_and_serves_prometheus(tmp_path):
         assert "swarm_gain_updates_rejected_total" in metrics
         for a in ("leader", "f1", "f2"):
             assert f'agent="{a}"' in metrics
+
+        land = [sys.executable, "-m", "swarm_service.cli", "land", "--config", str(cfg),
+                "--timeout-s", "60"]
+        one = subprocess.run([*land, "--id", "f2"], capture_output=True, text=True, timeout=90)
+        print(one.stdout, end="")
+        assert one.returncode == 0, one.stdout + one.stderr
+        assert "f2: land sent" in one.stdout and "f2: landed and ended after" in one.stdout
+        time.sleep(3.0)  # longer than the supervisor's first restart back-off (1 s)
+        text = (tmp_path / "launch.log").read_text()
+        assert "f2 finished (status 0" in text and "restarted f2" not in text, text
+        f2 = read_records(run / "agents" / "f2.jsonl")
+        assert sum(r["type"] == "start" for r in f2) == 1  # never started again
+        assert any(r["type"] == "land" and "land command from operator" in str(r["reason"])
+                   for r in f2)
+        assert launch.poll() is None  # the others still fly
+        rest = subprocess.run([*land, "--id", "leader", "--id", "f1"], capture_output=True,
+                              text=True, timeout=90)
+        print(rest.stdout, end="")
+        assert rest.returncode == 0, rest.stdout + rest.stderr
+        lines = [ln for ln in rest.stdout.splitlines() if ": land sent" in ln]
+        assert [ln.split(":")[0] for ln in lines] == ["f1", "leader"]  # followers first
+        launch.wait(60)  # every agent ended: launch stops the mock and exits by itself
+        assert "every agent has ended" in (tmp_path / "launch.log").read_text()
     finally:
         if mon is not None and mon.poll() is None:
             mon.kill()
