@@ -101,3 +101,23 @@ def test_bad_router_arguments_are_clear_errors(args: list[str], message: str) ->
                        env=ENV)  # fmt: skip
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_print_acl_into_a_closed_pipe_is_quiet(tmp_path: Path) -> None:
+    """`swarm router --print-acl swarm.toml | head`: the reader may go before the writer."""
+    from swarm_service.ops.demo import demo_config
+
+    cfg = tmp_path / "swarm.toml"
+    cfg.write_text(demo_config(3, 25000, [31001, 31002, 31003], tmp_path / "state", "rls",
+                               0.05))
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # nobody reads: the first write gets EPIPE
+    try:
+        r = subprocess.run([*SWARM, "router", "--print-acl", str(cfg)], stdout=write_end,
+                           stderr=subprocess.PIPE, text=True, timeout=30, env=ENV)
+    finally:
+        os.close(write_end)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    ok = subprocess.run([*SWARM, "router", "--print-acl", str(cfg)], capture_output=True,
+                        text=True, timeout=30, env=ENV)
+    assert ok.returncode == 0 and "access_control" in json.loads(ok.stdout)
