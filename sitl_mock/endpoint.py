@@ -306,6 +306,13 @@ class VehicleEndpoint:
         return None
 
     # ------------------------------------------------------------------ send
+    @staticmethod
+    def _lose(link: Link) -> None:
+        """Count one outgoing message as lost; the peer sees a sequence gap, as on a real
+        link."""
+        link.stats.tx_lost += 1
+        link.mav.seq = (link.mav.seq + 1) % 256
+
     def send(self, link: Link, msg: Any) -> None:
         if link.closed:
             return
@@ -313,10 +320,7 @@ class VehicleEndpoint:
             link.stats.tx_dropped += 1
             return
         if self._lost():
-            link.stats.tx_lost += 1
-            link.mav.seq = (
-                link.mav.seq + 1
-            ) % 256  # the peer sees a sequence gap, as on a real link
+            self._lose(link)
             return
         buf = pack_message(msg, link.mav, link.v2)
         if buf is None:
@@ -387,8 +391,7 @@ class VehicleEndpoint:
                 nxt = due + interval
                 link.next_due_s[msg_id] = nxt if nxt > now else now + interval
                 if msg_id == apm.MAVLINK_MSG_ID_HEARTBEAT and now < self.heartbeat_drop_until_s:
-                    link.stats.tx_lost += 1
-                    link.mav.seq = (link.mav.seq + 1) % 256
+                    self._lose(link)
                     continue
                 try:
                     m = self.build(msg_id)

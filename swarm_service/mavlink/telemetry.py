@@ -427,19 +427,16 @@ MAX_LOCAL_SPEED_MPS = 300.0
 """|vx|, |vy|, |vz| beyond this is dropped (finite float32 junk reaches 3e38)."""
 
 
-def _bounded(name: str, field: str, value: float, bound: float) -> float:
-    if abs(value) > bound:
-        raise TelemetryImplausible(f"{name}.{field} = {value:.6g} is beyond ±{bound:g}")
-    return value
+_LOCAL_FIELDS = ("x", "y", "z", "vx", "vy", "vz")
+_LOCAL_BOUNDS = (MAX_LOCAL_POSITION_M,) * 3 + (MAX_LOCAL_SPEED_MPS,) * 3
 
 
 def _local_position(m: MavMessage, sysid: int, compid: int) -> LocalPosition:
     n = "LOCAL_POSITION_NED"
-    x, y, z, vx, vy, vz = (_f(m, n, f) for f in ("x", "y", "z", "vx", "vy", "vz"))
-    for f, v in (("x", x), ("y", y), ("z", z)):  # non-finite first, then impossible
-        _bounded(n, f, v, MAX_LOCAL_POSITION_M)
-    for f, v in (("vx", vx), ("vy", vy), ("vz", vz)):
-        _bounded(n, f, v, MAX_LOCAL_SPEED_MPS)
+    x, y, z, vx, vy, vz = values = [_f(m, n, f) for f in _LOCAL_FIELDS]
+    for f, v, bound in zip(_LOCAL_FIELDS, values, _LOCAL_BOUNDS, strict=True):
+        if abs(v) > bound:  # after every field was checked finite: one reason per frame
+            raise TelemetryImplausible(f"{n}.{f} = {v:.6g} is beyond ±{bound:g}")
     return LocalPosition(
         sysid=sysid,
         compid=compid,
