@@ -150,8 +150,12 @@ class LearnerConfig:
 class EstimatorConfig:
     """The vertical Kalman filter and the actuator model the learner assumes."""
 
-    actuator_lag_s: float = 0.05
-    """First-order lag of the autopilot's acceleration response [s]; 0 = none (no filter)."""
+    actuator_lag_s: float | None = None
+    """First-order lag of the autopilot's acceleration response [s].  Unset (the default):
+    identified in flight from the first ``identify_s`` of exploration data, starting from
+    ``INITIAL_LAG_S``; a number: that lag, not identified (0 = none, no filter)."""
+    identify_s: float = 8.0
+    """Seconds of regular flight the lag is identified over before learning starts."""
     sensor_noise_p_m: float = 0.005
     sensor_noise_v_mps: float = 0.01
     process_noise_v: float = 1e-5
@@ -170,6 +174,13 @@ class Limits:
     horizontal_accel_mps2: float = 2.0
     min_altitude_m: float = 0.5
     max_altitude_m: float = 30.0
+    """The altitude envelope: no formation point outside it is ever flown to, and the
+    command brakes the vehicle before it leaves it by more than ``envelope_margin_m``."""
+    max_climb_mps: float = 2.0
+    max_descent_mps: float = 1.5
+    """Vertical speed bounds of the command (further bounded by the autopilot's
+    WPNAV_SPEED_UP / _DN or MPC_Z_VEL_MAX_UP / _DN, read at start-up)."""
+    envelope_margin_m: float = 0.5
     start_altitude_m: float = 2.0
     """Take-off altitude of the leader; followers take off to start + offset."""
 
@@ -471,7 +482,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
 
     es = top.section("estimator")
     estimator = EstimatorConfig(
-        actuator_lag_s=es.get("actuator_lag_s", "float", 0.05, lo=0.0, hi=2.0),
+        actuator_lag_s=es.get("actuator_lag_s", "float", None, lo=0.0, hi=2.0),
+        identify_s=es.get("identify_s", "float", 8.0, lo=1.0, hi=600.0),
         sensor_noise_p_m=es.get("sensor_noise_p_m", "float", 0.005, lo=1e-5, hi=10.0),
         sensor_noise_v_mps=es.get("sensor_noise_v_mps", "float", 0.01, lo=1e-5, hi=10.0),
         process_noise_v=es.get("process_noise_v", "float", 1e-5, lo=1e-9, hi=100.0),
@@ -497,6 +509,9 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         horizontal_accel_mps2=lm.get("horizontal_accel_mps2", "float", 2.0, lo=0.0, hi=20.0),
         min_altitude_m=lm.get("min_altitude_m", "float", 0.5, lo=0.0, hi=1000.0),
         max_altitude_m=lm.get("max_altitude_m", "float", 30.0, lo=0.5, hi=10000.0),
+        max_climb_mps=lm.get("max_climb_mps", "float", 2.0, lo=0.05, hi=50.0),
+        max_descent_mps=lm.get("max_descent_mps", "float", 1.5, lo=0.05, hi=50.0),
+        envelope_margin_m=lm.get("envelope_margin_m", "float", 0.5, lo=0.0, hi=100.0),
         start_altitude_m=lm.get("start_altitude_m", "float", 2.0, lo=0.3, hi=1000.0),
     )
     lm.done()

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_service.agent.envelope import CommandShaper, VerticalEnvelope
 from swarm_service.control.estimator import VerticalKalman
 from swarm_service.control.linalg import Array
 from swarm_service.control.models import Problem, zoh
@@ -58,6 +59,10 @@ class FollowerOutput:
     """``(χ_k, u_k, χ̃_{k+1})`` for the learner, or None."""
     saturated: bool
     u: float
+    clamped: tuple[str, ...] = ()
+    """The envelope stages that changed the command (``agent/envelope.py``)."""
+    clamp_started: tuple[str, ...] = ()
+    """Those whose episode started this tick (to be reported once)."""
 
 
 class Exploration:
@@ -73,6 +78,16 @@ class Exploration:
         self.w = np.geomspace(w_lo_rad_s, max(w_hi_rad_s, 2 * w_lo_rad_s), n)
         self.ph = rng.uniform(0.0, 2 * math.pi, n)
 
+    def max_rate(self) -> float:
+        """Bound on ``|de/dt|`` (per unit of amplitude times the amplitude) [1/s]."""
+        return float(self.amplitude * np.mean(self.w))
+
+    def scaled_to_rate(self, max_rate: float) -> None:
+        """Shrink the amplitude so that ``|de/dt| <= max_rate`` (never grow it)."""
+        r = self.max_rate()
+        if r > max_rate > 0:
+            self.amplitude *= max_rate / r
+
     def __call__(self, t: float) -> float:
         if self.amplitude == 0.0:
             return 0.0
@@ -84,8 +99,13 @@ class FollowerController:
 
     def __init__(self, problem: Problem, offset_m: float, K0: Array, a_up_max: float,
                  a_down_max: float, exploration: Exploration,
-                 estimator: VerticalKalman | None = None, exogenous: bool = False) -> None:
+                 estimator: VerticalKalman | None = None, exogenous: bool = False,
+                 envelope: VerticalEnvelope | None = None,
+                 max_error_m: float = math.inf) -> None:
         """``estimator`` (required when the plant has a lag state) filters the telemetry.
+        ``envelope``: the vertical limits every command passes through (default: only the
+        acceleration bounds ``a_up_max`` / ``a_down_max``).  ``max_error_m``: the largest
+        altitude error the linear law acts on (a reference governor beyond it).
         ``exogenous``: learner samples carry the formation point's climb rate after the
         state (``(χ; v*)``, with the same ``v*`` in the successor: the exosystem holds it
         over a step), for a learner built with ``n_exo = 1``."""
@@ -100,6 +120,13 @@ class FollowerController:
         self.K = np.array(K0, dtype=np.float64).reshape(1, problem.n)
         self.a_up_max = a_up_max
         self.a_down_max = a_down_max
+        self.envelope = envelope or VerticalEnvelope(
+            a_up_max, a_down_max, -math.inf, math.inf, climb_max_mps=math.inf,
+            descent_max_mps=math.inf)
+        self.shaper = CommandShaper(self.envelope)
+        self.max_error_m = max_error_m
+        self.formation_clamps = 0
+        """Ticks whose formation point was outside the envelope (clamped to it)."""
         self.exploration = exploration
         self.observer = ObserverStep(problem.E)
         self.zeta: Array | None = None
@@ -111,6 +138,25 @@ class FollowerController:
         """Leader lost: keep the last formation altitude (the leader estimate stops moving)."""
         if self.zeta is not None:
             self.zeta = np.array([self.zeta[0], 0.0])
+
+    def set_problem(self, problem: Problem, estimator: VerticalKalman | None) -> None:
+        """Fly on a new nominal model (the identified lag): same state layout, new
+        ``A, B``; the new filter starts from the old one's estimate (bumpless), and the
+        sample spanning the swap is not handed to the learner."""
+        if problem.A.shape != self.pr.A.shape:
+            raise ValueError("set_problem: the new model must have the same states")
+        if problem.A.shape[0] != 2 and estimator is None:
+            raise ValueError("a plant with an actuator-lag state needs an estimator")
+        old = self.estimator
+        if estimator is not None and old is not None and old.x is not None:
+            x = old.x
+            estimator.reset(float(x[0]), float(x[1]), float(x[2]))
+            if old.has_disturbance and estimator.has_disturbance:
+                estimator.set_model(estimator.beta, old.disturbance)
+        self.pr = problem
+        self.estimator = estimator
+        self._Apd = zoh(problem.A, problem.B, problem.Ts)[0]
+        self._prev = None
 
     def reset_observer(self, zeta: Array) -> None:
         """Start the observer at a known leader state (e.g. the first one received)."""
@@ -139,6 +185,7 @@ class FollowerController:
         self.z = np.zeros(self.pr.q)
         self._z1_for(self.K, x - self.formation_point(zeta), 0.0)
         self._prev = None
+        self.shaper.reset(0.0)
 
     def track_leader(self, neighbours: Sequence[tuple[float, Array]], dt: float) -> Array:
         """Advance only the leader observer (eq. 9) while we do not command the vehicle, so
@@ -161,6 +208,7 @@ class FollowerController:
         if self.estimator is not None:
             self.estimator.reset(meas.climb_rate_mps, meas.altitude_m)
         self._prev = None
+        self.shaper.reset(0.0)  # the autopilot's target may have timed out meanwhile
 
     def set_gain(self, K: Array, bumpless: bool = True) -> None:
         """Swap the gain; with ``bumpless`` the integrator is shifted so ``u`` is continuous.
@@ -202,24 +250,48 @@ class FollowerController:
         self.zeta = self.observer(self.zeta, neighbours, dt)
         zeta = self.zeta
         xstar = self.formation_point(zeta)
+        governed = False
+        err = float(x[1] - xstar[1])
+        if abs(err) > self.max_error_m:
+            # reference governor: far from the formation point, the regulator sees a
+            # point at most max_error_m away (moving towards the real one), so the linear
+            # law never asks for a large-signal manoeuvre the jerk and acceleration limits
+            # would turn into a limit cycle; the integrators hold meanwhile
+            xstar = xstar.copy()
+            xstar[1] = float(x[1]) - math.copysign(self.max_error_m, err)
+            governed = True
         chi = np.concatenate([x - xstar, self.z])
         e_hat = pr.C @ (x - xstar)  # = C x - d + F ζ
         u_lin = float((-self.K @ chi)[0]) + self.exploration(t)
         a = pr.b * u_lin
-        a_sat = min(max(a, -self.a_down_max), self.a_up_max)
-        saturated = a_sat != a
+        shaped, started = self.shaper(a, meas.altitude_m, meas.climb_rate_mps, dt)
+        a_sat = shaped.a_up_mps2
+        saturated = bool(shaped.clamped) or governed
         u = np.array([a_sat / pr.b])
-        if not saturated:
+        if not saturated:  # conditional integration: no wind-up while the envelope acts
             self.z = pr.internal_model_step(self.z, e_hat)
         self._prev = (chi, u, xstar, not saturated)
         self._u_prev = float(u[0])
-        return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]))
+        return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]),
+                              shaped.clamped, started)
 
     def formation_point(self, zeta: Array) -> Array:
         """``x* = (ζ_2, ζ_1 + d[, 0])``: climb rate, altitude (and acceleration) of the
-        formation point."""
+        formation point, kept inside the envelope: an altitude outside
+        ``[min_altitude_m, max_altitude_m]`` is replaced by the nearest bound (with climb
+        rate 0), and the climb rate is bounded by the envelope's speeds, whatever the
+        neighbours say."""
+        env = self.envelope
         xs = np.zeros(self.nx)
-        xs[0], xs[1] = zeta[1], zeta[0] + self.offset_m
+        alt = float(zeta[0]) + self.offset_m
+        vz = float(zeta[1])
+        alt_c = env.clamp_altitude(alt)
+        if alt_c != alt:
+            vz = 0.0
+        vz_c = min(max(vz, -env.descent_max_mps), env.climb_max_mps)
+        if alt_c != alt or vz_c != float(zeta[1]):
+            self.formation_clamps += 1
+        xs[0], xs[1] = vz_c, alt_c
         return xs
 
     def _state(self, meas: VerticalState, advance: bool) -> Array:
@@ -236,12 +308,18 @@ class LeaderController:
     """The leader flies ``h*(t)`` (eq. 1 with ``w = ḧ* - K_l (v - v*)``)."""
 
     def __init__(self, low_m: float, high_m: float, period_s: float, kp: float, kv: float,
-                 a_up_max: float, a_down_max: float) -> None:
+                 a_up_max: float, a_down_max: float,
+                 envelope: VerticalEnvelope | None = None) -> None:
         self.c = 0.5 * (low_m + high_m)
         self.a = 0.5 * (high_m - low_m)
         self.w = 2 * math.pi / period_s
         self.kp, self.kv = kp, kv
         self.a_up_max, self.a_down_max = a_up_max, a_down_max
+        self.envelope = envelope or VerticalEnvelope(
+            a_up_max, a_down_max, -math.inf, math.inf, climb_max_mps=math.inf,
+            descent_max_mps=math.inf)
+        self.shaper = CommandShaper(self.envelope)
+        self.clamp_started: tuple[str, ...] = ()
 
     def reference(self, t: float) -> tuple[float, float, float]:
         """``(h*, dh*/dt, d²h*/dt²)`` at ``t`` seconds into the profile."""
@@ -249,9 +327,15 @@ class LeaderController:
         return (self.c - self.a * math.cos(w * t), self.a * w * math.sin(w * t),
                 self.a * w * w * math.cos(w * t))
 
-    def step(self, meas: VerticalState, t: float) -> tuple[float, Array]:
-        """Returns the commanded acceleration and ``v = ζ_0`` (measured altitude, climb rate)."""
+    def step(self, meas: VerticalState, t: float, dt_s: float = 0.0) -> tuple[float, Array]:
+        """Returns the commanded acceleration and ``v = ζ_0`` (measured altitude, climb rate);
+        ``dt_s`` is the time since the last command (0: no jerk limit this tick)."""
         h, hd, hdd = self.reference(t)
+        env = self.envelope
+        h_c = env.clamp_altitude(h)
+        if h_c != h:  # a profile outside the envelope: hold its edge
+            h, hd, hdd = h_c, 0.0, 0.0
         a = hdd + self.kp * (h - meas.altitude_m) + self.kv * (hd - meas.climb_rate_mps)
-        a = min(max(a, -self.a_down_max), self.a_up_max)
-        return a, np.array([meas.altitude_m, meas.climb_rate_mps])
+        shaped, self.clamp_started = self.shaper(a, meas.altitude_m, meas.climb_rate_mps,
+                                                 dt_s)
+        return shaped.a_up_mps2, np.array([meas.altitude_m, meas.climb_rate_mps])

@@ -34,6 +34,7 @@ from swarm_service.agent.controller import (
     LeaderController,
     VerticalState,
 )
+from swarm_service.agent.envelope import VerticalEnvelope
 from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView, plausible
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
@@ -48,6 +49,7 @@ from swarm_service.control.hdp import (
     QPIConfig,
     lyapunov_value,
 )
+from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.linalg import Array
 from swarm_service.control.models import Problem, altitude, altitude_lagged, zoh
 from swarm_service.control.plant_change import (
@@ -64,10 +66,29 @@ from swarm_service.mavlink.errors import SetpointError
 Progress = Callable[[str], None]
 
 
-def build_problem(cfg: SwarmConfig) -> Problem:
-    """The follower's regulation problem from the config (``altitude`` conventions; with the
-    actuator-lag state when ``estimator.actuator_lag_s > 0``)."""
+INITIAL_LAG_S = 0.3
+"""The lag the nominal model starts from until the vehicle's own is identified [s]:
+ArduCopter's large-swing lag (~0.3 s; ~0.1 s for small signals, measured on real SITL)."""
+K0_DESIGN_LAG_S = 0.5
+"""``K0`` is the LQR gain (Q/10, R·100) of a vehicle this slow: the slowest lag the agent is
+made for.  With the filter on :data:`INITIAL_LAG_S` or on the vehicle's own lag, it is
+stabilising for every lag from 0.05 to 0.5 s, for small and large errors, under the
+autopilot's jerk and acceleration limits (tests/unit/test_agent_envelope.py)."""
+MAX_ERROR_M = 0.5
+"""The largest altitude error the linear law acts on; beyond it a reference governor
+(``FollowerController``) keeps the regulator in its linear range."""
+
+
+def nominal_lag_s(cfg: SwarmConfig) -> float:
+    """The lag the agent starts on: the configured override, else :data:`INITIAL_LAG_S`."""
     tau = cfg.estimator.actuator_lag_s
+    return INITIAL_LAG_S if tau is None else tau
+
+
+def build_problem(cfg: SwarmConfig, tau_s: float | None = None) -> Problem:
+    """The follower's regulation problem from the config (``altitude`` conventions; with the
+    actuator-lag state of lag ``tau_s`` — default :func:`nominal_lag_s` — when > 0)."""
+    tau = nominal_lag_s(cfg) if tau_s is None else tau_s
     q = cfg.Q_diag
     if tau > 0:
         pr = altitude_lagged(tau, Ts=cfg.timing.period_s)
@@ -104,8 +125,13 @@ def build_plant_monitor(cfg: SwarmConfig, pr: Problem,
         settle_max_s=2.0 * lc.plant_change_settle_s))
 
 
-def initial_gain(pr: Problem) -> Array:
-    """``K_0``: stabilising and deliberately conservative (LQR with Q/10, R·10)."""
+def initial_gain(pr: Problem, cfg: SwarmConfig | None = None) -> Array:
+    """``K_0``: stabilising and deliberately conservative.  With ``cfg`` and a lag state: the
+    LQR gain (Q/10, R·100) of the vehicle with lag :data:`K0_DESIGN_LAG_S`; otherwise the
+    LQR gain (Q/10, R·10) of ``pr`` itself."""
+    if cfg is not None and pr.A.shape[0] == 3:
+        slow = build_problem(cfg, K0_DESIGN_LAG_S)
+        return dare(*slow.discrete, slow.Qd * 0.1, slow.Rd * 100.0, method="doubling").K
     Ad, Bd = pr.discrete
     return dare(Ad, Bd, pr.Qd * 0.1, pr.Rd * 10.0, method="doubling").K
 
@@ -217,6 +243,18 @@ class Agent:
         self._heartbeat_asked_s = -math.inf
         self.link_recoveries = 0
         self.implausible_leader_states = 0
+        lim = cfg.limits
+        self.envelope = VerticalEnvelope(
+            lim.accel_up_mps2, lim.accel_down_mps2, lim.min_altitude_m, lim.max_altitude_m,
+            climb_max_mps=lim.max_climb_mps, descent_max_mps=lim.max_descent_mps,
+            margin_m=lim.envelope_margin_m)
+        """The vertical envelope (re-built from the autopilot's limits once they are read)."""
+        self.ap_limits: Any = None
+        self.lag_s = nominal_lag_s(cfg)
+        """The lag of the nominal model flown on now [s]."""
+        self.lag_source = "config" if cfg.estimator.actuator_lag_s is not None else "initial"
+        self.lag_id: LagIdentifier | None = None
+        self._lag_id_start_t: float | None = None
         self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
         self._leader_rejected_seq: int | None = None
 
@@ -307,7 +345,7 @@ class Agent:
                 if ver is not None:
                     self.log.write("autopilot", version=ver.flight_sw_version_text,
                                    capabilities=list(ver.capability_names))
-                self._check_guid_timeout(link, hb)
+                self._read_autopilot_limits(link, hb)
                 pos_hz = min(50.0, max(25.0, 2.0 / cfg.timing.period_s))
                 from swarm_service.mavlink.telemetry import (
                     MSG_ID_ATTITUDE,
@@ -362,17 +400,53 @@ class Agent:
 
     # ------------------------------------------------------------------ setup
 
-    def _check_guid_timeout(self, link: Any, hb: Any) -> None:
-        """ArduPilot flies the last acceleration target until GUID_TIMEOUT when our link
-        dies; say so when it is longer than 1 s (measured: 3 s put a drone 1.2 m off)."""
-        if hb.is_px4:
-            return
-        v = link.read_param("GUID_TIMEOUT", timeout_s=0.5, attempts=4)
-        self.log.write("autopilot_param", name="GUID_TIMEOUT", value=v)
+    def _read_autopilot_limits(self, link: Any, hb: Any) -> None:
+        """Read what the autopilot enforces on a vertical acceleration target
+        (:mod:`swarm_service.mavlink.limits`), build the envelope every command passes
+        through from it and the config, and say once what could not be read or is unsafe:
+        GUID_TIMEOUT / COM_OF_LOSS_T above 1 s, an autopilot fence below our ceiling, a GCS
+        failsafe that does not count our HEARTBEAT."""
+        from swarm_service.mavlink.limits import read_limits
+
+        me, lim = self.me, self.cfg.limits
+        ap = read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2),
+                         bool(hb.is_px4))
+        self.ap_limits = ap
+        self.log.write("autopilot_limits", source=ap.source, jerk_mps3=ap.jerk_mps3,
+                       accel_up_mps2=ap.accel_up_mps2, accel_down_mps2=ap.accel_down_mps2,
+                       climb_max_mps=ap.climb_max_mps, descent_max_mps=ap.descent_max_mps,
+                       setpoint_timeout_s=ap.setpoint_timeout_s,
+                       fence_alt_max_m=ap.fence_alt_max_m, gcs_failsafe=ap.gcs_failsafe,
+                       gcs_sysid=ap.gcs_sysid, missing=list(ap.missing))
+        if ap.source == "fallback":
+            self.progress(f"{me.id}: warning: the autopilot's vertical limits could not be "
+                          f"read; flying on conservative ones (jerk {ap.jerk_mps3:g} m/s³, "
+                          f"±{ap.accel_up_mps2:g} m/s², climb {ap.climb_max_mps:g} / descent "
+                          f"{ap.descent_max_mps:g} m/s)")
+        name = "COM_OF_LOSS_T" if hb.is_px4 else "GUID_TIMEOUT"
+        v = ap.setpoint_timeout_s
+        self.log.write("autopilot_param", name=name, value=v)
         if v is not None and v > 1.0:
-            self.progress(f"{self.me.id}: warning: GUID_TIMEOUT is {v:g} s; if this link dies "
-                          f"the vehicle flies its last acceleration target for that long "
+            self.progress(f"{me.id}: warning: {name} is {v:g} s; if this link dies the "
+                          f"vehicle flies its last acceleration target for that long "
                           "(1 s is recommended for swarms)")
+        ceiling = lim.max_altitude_m
+        if ap.fence_alt_max_m is not None and ap.fence_alt_max_m < ceiling + lim.envelope_margin_m:
+            ceiling = max(ap.fence_alt_max_m - lim.envelope_margin_m, lim.min_altitude_m + 0.1)
+            self.progress(f"{me.id}: the autopilot's fence (FENCE_ALT_MAX "
+                          f"{ap.fence_alt_max_m:g} m) is below limits.max_altitude_m "
+                          f"{lim.max_altitude_m:g} m + margin: flying below {ceiling:g} m")
+        if ap.gcs_failsafe and ap.gcs_sysid is not None and ap.gcs_sysid != me.sysid:
+            self.progress(f"{me.id}: note: the GCS failsafe (FS_GCS_ENABLE) counts HEARTBEATs "
+                          f"from system {ap.gcs_sysid} (MAV_GCS_SYSID) only, not this agent's "
+                          f"(system {me.sysid}): it does not notice this agent dying")
+        self.envelope = VerticalEnvelope(
+            accel_up_mps2=min(lim.accel_up_mps2, ap.accel_up_mps2),
+            accel_down_mps2=min(lim.accel_down_mps2, ap.accel_down_mps2),
+            min_altitude_m=lim.min_altitude_m, max_altitude_m=ceiling,
+            climb_max_mps=min(lim.max_climb_mps, ap.climb_max_mps),
+            descent_max_mps=min(lim.max_descent_mps, ap.descent_max_mps),
+            jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
 
     def _airborne_already(self, link: Any) -> Any:
         """The current position if the vehicle is armed, in GUIDED and above the minimum
@@ -391,10 +465,11 @@ class Agent:
         if me.role == "leader":
             lp = cfg.leader_profile
             self.leader = LeaderController(lp.low_m, lp.high_m, lp.period_s, lp.kp_per_s2,
-                                           lp.kv_per_s, lim.accel_up_mps2, lim.accel_down_mps2)
+                                           lp.kv_per_s, lim.accel_up_mps2, lim.accel_down_mps2,
+                                           envelope=self.envelope)
             return
         pr = self.pr
-        K0 = initial_gain(pr) if cfg.learner.kind != "fixed" else self.K_star
+        K0 = initial_gain(pr, cfg) if cfg.learner.kind != "fixed" else self.K_star
         learner = make_learner(cfg, pr, K0)
         stored = self.store.load()
         if stored is not None:
@@ -422,6 +497,10 @@ class Agent:
                     dist = float(model.get("disturbance_mps2", 0.0))
                     if math.isfinite(beta) and 0.5 <= beta <= 2.0 and math.isfinite(dist):
                         self._plant_model = (beta, dist)
+                    lag = model.get("actuator_lag_s")
+                    if (cfg.estimator.actuator_lag_s is None and isinstance(lag, (int, float))
+                            and 0.01 <= lag <= 2.0):
+                        self._set_lag(float(lag), "stored")
                 self.resumed_from = f"{stored.source} generation {stored.generation}"
                 self.progress(f"{me.id}: resumed stored gain ({self.resumed_from}): "
                               f"K = {np.round(K, 4).tolist()}")
@@ -433,11 +512,19 @@ class Agent:
         seed = sum(me.id.encode()) + 7919 * me.sysid
         expl = Exploration(cfg.learner.exploration_u if learner is not None else 0.0, seed,
                            w_hi)
+        if math.isfinite(self.envelope.jerk_mps3):
+            # the exploration alone uses at most half the jerk the autopilot allows: the
+            # shaper then rarely acts on it, and the samples stay usable
+            expl.scaled_to_rate(0.5 * self.envelope.jerk_mps3 / pr.b)
+        pr = self.pr
         est = build_estimator(cfg, pr)
         self.follower = FollowerController(pr, me.offset_m, K0, lim.accel_up_mps2,
                                            lim.accel_down_mps2, expl, est,
                                            exogenous=isinstance(learner, LstdQLearner)
-                                           and learner.n_exo > 0)
+                                           and learner.n_exo > 0, envelope=self.envelope,
+                                           max_error_m=MAX_ERROR_M)
+        if learner is not None and self.lag_source == "initial" and pr.A.shape[0] == 3:
+            self.lag_id = LagIdentifier(pr.Ts)
         if learner is not None:
             self.plant_monitor = build_plant_monitor(cfg, pr, est)
             if self.plant_monitor is not None:
@@ -459,7 +546,8 @@ class Agent:
                 if isinstance(lr, LstdQLearner):
                     payload["learner"] = lr.state()
                 b, d = self._plant_model  # one tuple, swapped whole by the tick
-                payload["estimator"] = {"input_gain": b, "disturbance_mps2": d}
+                payload["estimator"] = {"input_gain": b, "disturbance_mps2": d,
+                                        "actuator_lag_s": self.lag_s}
                 self.store.save(payload)
 
             self.worker = LearnerWorker(
@@ -473,6 +561,60 @@ class Agent:
                 max_relearns=cfg.learner.max_relearns,
                 p_diverged_after=cfg.learner.p_diverged_after,
                 restart_after_rejections=cfg.learner.restart_after_rejections)
+
+    def _set_lag(self, tau_s: float, source: str, t: float = 0.0) -> None:
+        """Fly on the nominal model with lag ``tau_s`` from now on: the filter (started at
+        the old one's estimate), the Riccati reference, the guard's model and the payload
+        monitor are rebuilt on it; the gain flown is kept (``K0`` is stabilising over the
+        whole lag range, and a learned gain was learned on this vehicle)."""
+        cfg = self.cfg
+        self.lag_s, self.lag_source = tau_s, source
+        self.pr = build_problem(cfg, tau_s)
+        nominal = dare(*self.pr.discrete, self.pr.Qd, self.pr.Rd, method="doubling")
+        self.K_star, self.P_star = nominal.K, nominal.P
+        self.guard_model = self.pr.discrete
+        fc = self.follower
+        if fc is not None:
+            est = build_estimator(cfg, self.pr)
+            fc.set_problem(self.pr, est)
+            if self.worker is not None:
+                self.plant_monitor = build_plant_monitor(cfg, self.pr, est)
+                if self.plant_monitor is not None:
+                    self.plant_monitor.restart(t)
+        beta = self._plant_model[0]
+        if beta != 1.0 or self.worker is not None:
+            self._rebase_references(beta)
+
+    def _identify_lag(self, t: float, a_sent: float, meas: VerticalState, regular: bool) -> None:
+        """Feed the lag identifier one tick; when its window is full, fly on what it found."""
+        lid = self.lag_id
+        if lid is None:
+            return
+        if not regular:
+            lid.gap()
+            return
+        if self._lag_id_start_t is None:
+            self._lag_id_start_t = t
+        lid.feed(a_sent, meas.climb_rate_mps)
+        if t - self._lag_id_start_t < self.cfg.estimator.identify_s:
+            return
+        est = lid.estimate()
+        if est is None:
+            if t - self._lag_id_start_t > 4 * self.cfg.estimator.identify_s:
+                self.lag_id = None  # no excitation to identify from: keep the initial lag
+                self.lag_source = "initial (not identifiable)"
+                self.log.write("lag_identified", tau_s=self.lag_s, fitted=False)
+            return
+        self.lag_id = None
+        self._set_lag(est.tau_s, "identified", t)
+        self.log.write("lag_identified", tau_s=est.tau_s, fitted=True,
+                       input_gain=est.input_gain, disturbance_mps2=est.disturbance_mps2,
+                       residual_rms_mps=est.residual_rms_mps, samples=est.samples,
+                       candidates_s=lid.candidates.tolist(), residuals_mps=list(est.residuals_mps),
+                       K_ref=self.K_star.ravel().tolist())
+        self.progress(f"{self.me.id}: vertical response identified: lag {est.tau_s:g} s "
+                      f"(input gain {est.input_gain:.2f}, {est.samples} samples); learning "
+                      "starts on this model")
 
     def _rebase_references(self, beta: float) -> None:
         """The Riccati gain and value of the vehicle with input gain ``β``: the guard's
@@ -671,7 +813,8 @@ class Agent:
         publish = True
         if self.leader is not None:
             if mode.flying:
-                a_up, zeta = self.leader.step(meas, t)
+                a_up, zeta = self.leader.step(meas, t, info.dt_s)
+                self._report_clamps(self.leader.clamp_started, meas)
             else:
                 zeta = np.array([meas.altitude_m, meas.climb_rate_mps])
                 # a leader whose telemetry is stale has nothing true to tell its followers
@@ -690,7 +833,11 @@ class Agent:
                 out = self.follower.step(meas, info.dt_s, t, nb, regular and healthy)
                 a_up = out.a_up_mps2
                 zeta = out.zeta
-                self._plant_watch(t, out, meas, regular and healthy)
+                self._report_clamps(out.clamp_started, meas)
+                if self.lag_id is not None:
+                    self._identify_lag(t, a_up, meas, regular and healthy)
+                else:
+                    self._plant_watch(t, out, meas, regular and healthy)
             else:
                 # passive (link lost / autopilot override): no command, no learning; the
                 # leader observer keeps running on the neighbours' states so that the
@@ -702,7 +849,7 @@ class Agent:
                                if lead is not None else float("nan"))
             ref = (lead[0].body.altitude_m + me.offset_m) if lead is not None else float("nan")
             if self.worker is not None:
-                if out is not None and out.sample is not None:
+                if out is not None and out.sample is not None and self.lag_id is None:
                     self.worker.submit(*out.sample)
                 events = self.worker.poll(t)
                 for ev in events:
@@ -781,6 +928,29 @@ class Agent:
             except SwarmError as e:
                 self.health.events.append(f"telemetry not published: {e}")
 
+    def _report_clamps(self, started: tuple[str, ...], meas: VerticalState) -> None:
+        """One run-log line per envelope episode; the altitude and speed ones also on the
+        console (acceleration and jerk episodes are routine and only counted)."""
+        for reason in started:
+            self.log.write("envelope", reason=reason, altitude_m=meas.altitude_m,
+                           climb_rate_mps=meas.climb_rate_mps)
+            if reason in ("ceiling", "floor", "climb_rate", "descent_rate"):
+                env = self.envelope
+                self.progress(f"{self.me.id}: envelope: {reason.replace('_', ' ')} limit at "
+                              f"{meas.altitude_m:.2f} m, {meas.climb_rate_mps:+.2f} m/s "
+                              f"(altitude {env.min_altitude_m:g}-{env.max_altitude_m:g} m "
+                              f"± {env.margin_m:g} m, climb {env.climb_max_mps:g} / descent "
+                              f"{env.descent_max_mps:g} m/s)")
+
+    def _envelope_counts(self) -> dict[str, Any]:
+        shaper = (self.follower.shaper if self.follower is not None
+                  else self.leader.shaper if self.leader is not None else None)
+        if shaper is None:
+            return {}
+        return {"envelope_clamps": {k: v for k, v in shaper.counts.items() if v},
+                "envelope_episodes": {k: v for k, v in shaper.episodes.items() if v},
+                "formation_clamps": self.follower.formation_clamps if self.follower else 0}
+
     def _reopen(self, link: Any, now: float) -> None:
         """The transport closed (TCP reset, autopilot reboot): try to reopen it, briefly.
 
@@ -818,7 +988,8 @@ class Agent:
                 "rejected_by_reason": dict(w.get("rejected", {})),
                 "learner_frozen": bool(w.get("frozen", False)),
                 "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped,
-                "setpoints_refused": self.setpoints_refused}
+                "setpoints_refused": self.setpoints_refused, "lag_s": self.lag_s,
+                "lag_source": self.lag_source, **self._envelope_counts()}
 
     def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
                   link: Any) -> dict[str, Any]:
@@ -855,6 +1026,8 @@ class Agent:
             "failsafe": self.failsafe.mode.name,
             "implausible_leader_states": self.implausible_leader_states,
             "zenoh_alive": sorted(self._bus.alive()),
+            "lag_s": self.lag_s, "lag_source": self.lag_source,
+            **self._envelope_counts(),
         }
         lc = link.counters()
         d["mavlink_signing"] = "sig_accepted" in lc
