@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from swarm_service.agent.runlog import _clean, read_records
 from swarm_service.errors import ConfigError
-from swarm_service.ops.report import merge_events, render, summarise, write_plots
+from swarm_service.ops.report import merge_events, one_time_base, render, summarise, write_plots
 from swarm_service.ops.supervisor import MOCK_SWARM_PARAMS, Supervisor, agent_argv, mock_argv
 
 if TYPE_CHECKING:
@@ -101,7 +101,7 @@ class LiveView:
                f"{'updates':>9}{'rejected':>9}{'misses':>8}"]
         for aid in self.ids:
             f = self.run_dir / "agents" / f"{aid}.jsonl"
-            recs = read_records(f) if f.exists() else []
+            recs = one_time_base(read_records(f)) if f.exists() else []
             tel = [r for r in recs if r.get("type") == "telemetry"]
             if not tel:
                 last = _last_line(self.run_dir / "agents" / f"{aid}.log")
@@ -230,7 +230,7 @@ def _last_t(run_dir: Path, aid: str) -> float | None:
     f = run_dir / "agents" / f"{aid}.jsonl"
     if not f.exists():
         return None
-    tel = [r for r in read_records(f) if r.get("type") == "telemetry"]
+    tel = [r for r in one_time_base(read_records(f)) if r.get("type") == "telemetry"]
     return float(tel[-1]["t_s"]) if tel else None
 
 

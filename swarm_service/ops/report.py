@@ -25,8 +25,34 @@ WINDOW_S = 2.0
 def load_logs(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
     logs: dict[str, list[dict[str, Any]]] = {}
     for f in sorted((run_dir / "agents").glob("*.jsonl")):
-        logs[f.stem] = read_records(f)
+        logs[f.stem] = one_time_base(read_records(f))
     return logs
+
+
+def one_time_base(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records with ``t_s`` on one time base for the whole run.
+
+    An agent counts ``t_s`` from its own take-off (or take-over); a restarted agent (kill -9
+    under the supervisor) starts again at 0.  Every record also carries the wall time ``t``
+    it was written at, so ``t_s`` becomes seconds since the *first* flight's time zero:
+    ``t − (t − t_s)`` of the first record that has both.  Records without a wall time keep
+    theirs.
+    """
+    base: float | None = None
+    for r in recs:
+        t, ts = r.get("t"), r.get("t_s")
+        if isinstance(t, (int, float)) and isinstance(ts, (int, float)):
+            base = float(t) - float(ts)
+            break
+    if base is None:
+        return recs
+    out = []
+    for r in recs:
+        t, ts = r.get("t"), r.get("t_s")
+        if isinstance(t, (int, float)) and isinstance(ts, (int, float)):
+            r = {**r, "t_s": float(t) - base, "t_s_agent": ts}
+        out.append(r)
+    return out
 
 
 def _telemetry(recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
