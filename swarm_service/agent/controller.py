@@ -127,6 +127,7 @@ class FollowerController:
         self.max_error_m = max_error_m
         self.formation_clamps = 0
         """Ticks whose formation point was outside the envelope (clamped to it)."""
+        self._fp_active = False
         self.exploration = exploration
         self.observer = ObserverStep(problem.E)
         self.zeta: Array | None = None
@@ -249,7 +250,9 @@ class FollowerController:
             self.zeta = np.array([meas.altitude_m - self.offset_m, 0.0])
         self.zeta = self.observer(self.zeta, neighbours, dt)
         zeta = self.zeta
+        n_clamps = self.formation_clamps
         xstar = self.formation_point(zeta)
+        fp_clamped = self.formation_clamps != n_clamps
         governed = False
         err = float(x[1] - xstar[1])
         if abs(err) > self.max_error_m:
@@ -272,8 +275,15 @@ class FollowerController:
             self.z = pr.internal_model_step(self.z, e_hat)
         self._prev = (chi, u, xstar, not saturated)
         self._u_prev = float(u[0])
+        if fp_clamped:
+            clamped = ("formation_point", *shaped.clamped)
+            if not self._fp_active:
+                started = ("formation_point", *started)
+        else:
+            clamped = shaped.clamped
+        self._fp_active = fp_clamped
         return FollowerOutput(a_sat, zeta.copy(), float(e_hat[0]), sample, saturated, float(u[0]),
-                              shaped.clamped, started)
+                              clamped, started)
 
     def formation_point(self, zeta: Array) -> Array:
         """``x* = (ζ_2, ζ_1 + d[, 0])``: climb rate, altitude (and acceleration) of the

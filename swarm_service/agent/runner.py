@@ -934,7 +934,7 @@ class Agent:
         for reason in started:
             self.log.write("envelope", reason=reason, altitude_m=meas.altitude_m,
                            climb_rate_mps=meas.climb_rate_mps)
-            if reason in ("ceiling", "floor", "climb_rate", "descent_rate"):
+            if reason in ("ceiling", "floor", "climb_rate", "descent_rate", "formation_point"):
                 env = self.envelope
                 self.progress(f"{self.me.id}: envelope: {reason.replace('_', ' ')} limit at "
                               f"{meas.altitude_m:.2f} m, {meas.climb_rate_mps:+.2f} m/s "
