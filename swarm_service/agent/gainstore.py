@@ -3,14 +3,20 @@ moment loses nothing that was accepted before the last completed save.
 
 Format: ``gain.json`` is a JSON object ``{"format": "swarm-gain", "version": 1, "agent",
 "generation", "saved_unix_s", "payload": {...}, "sha256"}`` where ``sha256`` is over the
-canonical JSON of the other fields.  A save writes ``gain.json.tmp``, fsyncs it, moves the
-current ``gain.json`` to ``gain.json.prev`` and the new file into place (both ``os.replace``),
-then fsyncs the directory.  A load verifies the checksum and falls back to ``gain.json.prev``
-when the newest file is torn, corrupt or from another agent.
+canonical JSON of the other fields.  A save writes ``gain.json.tmp`` (every byte: a short
+write is continued, a failing one fails the save), fsyncs it and reads it back; only a record
+known complete on disk moves the current ``gain.json`` to ``gain.json.prev`` and itself into
+place (both ``os.replace``), then the directory is fsynced.  A failed save (``ENOSPC``,
+``EROFS``, ...) raises ``OSError`` after removing the temporary file: both generations on disk
+are left exactly as they were.  A ``gain.json`` that is not an intact record is never rotated
+to ``.prev`` (it would push out the last good one).  A load verifies the checksum and falls
+back to ``gain.json.prev`` when the newest file is torn, corrupt or from another agent.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import json
 import math
@@ -59,32 +65,51 @@ class GainStore:
         self.rejected_files: list[str] = []
 
     def save(self, payload: dict[str, Any]) -> int:
-        """Atomically persist ``payload`` (JSON-able, finite); returns its generation."""
+        """Atomically persist ``payload`` (JSON-able, finite); returns its generation.
+
+        Raises ``OSError`` when the record could not be written completely (full or
+        read-only disk); the files in place are then untouched and the generation is not
+        used up.
+        """
         if not _finite(payload):
             raise ValueError("gain store: refusing to save non-finite values")
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.generation += 1
+        generation = self.generation + 1
         doc: dict[str, Any] = {"format": FORMAT, "version": VERSION, "agent": self.agent,
-                               "generation": self.generation, "saved_unix_s": time.time(),
+                               "generation": generation, "saved_unix_s": time.time(),
                                "payload": payload}
         doc["sha256"] = _digest(doc)
-        tmp = self.dir / "gain.json.tmp"
         data = json.dumps(doc, allow_nan=False).encode()
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.dir / "gain.json.tmp"
         try:
-            os.write(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        if self.path.exists():
-            os.replace(self.path, self.prev)
-        os.replace(tmp, self.path)
+            _write_verified(tmp, data)
+            # the new record is complete and on disk: only now touch what is in place
+            if self._intact(self.path):
+                os.replace(self.path, self.prev)
+            os.replace(tmp, self.path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        self.generation = generation  # in place: the next save must not reuse its number
         dfd = os.open(self.dir, os.O_RDONLY)
         try:
             os.fsync(dfd)
         finally:
             os.close(dfd)
-        return self.generation
+        return generation
+
+    def _intact(self, p: Path) -> bool:
+        try:
+            return self._check(json.loads(p.read_bytes()))
+        except (OSError, ValueError):
+            return False
+
+    def _check(self, doc: Any) -> bool:
+        return (isinstance(doc, dict) and doc.get("format") == FORMAT
+                and doc.get("version") == VERSION and doc.get("agent") == self.agent
+                and isinstance(doc.get("payload"), dict) and doc.get("sha256") == _digest(doc)
+                and isinstance(doc.get("generation"), int))
 
     def _read(self, p: Path) -> StoredGain | None:
         try:
@@ -93,11 +118,7 @@ class GainStore:
             if p.exists():
                 self.rejected_files.append(f"{p.name}: unreadable or torn")
             return None
-        ok = (isinstance(doc, dict) and doc.get("format") == FORMAT
-              and doc.get("version") == VERSION and doc.get("agent") == self.agent
-              and isinstance(doc.get("payload"), dict) and doc.get("sha256") == _digest(doc)
-              and isinstance(doc.get("generation"), int))
-        if not ok:
+        if not self._check(doc):
             self.rejected_files.append(f"{p.name}: bad format, agent, version or checksum")
             return None
         return StoredGain(int(doc["generation"]), float(doc.get("saved_unix_s", 0.0)),
@@ -112,3 +133,25 @@ class GainStore:
                 self.generation = max(self.generation, g.generation)
                 return g
         return None
+
+
+def _write_verified(path: Path, data: bytes) -> None:
+    """Write ``data`` as the whole of a new file ``path``, fsync it and read it back.
+
+    ``os.write`` may write fewer bytes than asked (a nearly full filesystem); the rest is
+    written by the next call, which fails with ``ENOSPC`` when there is no room at all.
+    Raises ``OSError`` unless every byte is on disk.
+    """
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        view = memoryview(data)
+        while view:
+            n = os.write(fd, view)
+            if n <= 0:  # no progress and no error: treat as a full disk, never loop
+                raise OSError(errno.ENOSPC, "write made no progress", str(path))
+            view = view[n:]
+        os.fsync(fd)
+        if os.fstat(fd).st_size != len(data) or os.pread(fd, len(data) + 1, 0) != data:
+            raise OSError(errno.EIO, "record read back differs from what was written", str(path))
+    finally:
+        os.close(fd)

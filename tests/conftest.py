@@ -1,0 +1,74 @@
+"""Fixtures shared by every test folder: a small real filesystem for disk faults."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import shutil
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+
+class SmallDisk:
+    """A private tmpfs of ``size_kib`` KiB mounted at ``path``: fill it up, free it, make it
+    read-only and writable again.  Needs root and ``mount`` (the fixture skips otherwise)."""
+
+    def __init__(self, path: Path, size_kib: int) -> None:
+        self.path = path
+        self.size_kib = size_kib
+        self.filler = path / ".filler"
+
+    def fill(self, leave_bytes: int = 0) -> None:
+        """Write a filler file until the filesystem is full (``ENOSPC``), then give back
+        ``leave_bytes`` (rounded up to whole 4 KiB pages by tmpfs)."""
+        block = b"\0" * 4096
+        fd = os.open(self.filler, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        try:
+            while True:
+                try:
+                    if os.write(fd, block) == 0:
+                        break
+                except OSError as e:
+                    if e.errno != errno.ENOSPC:
+                        raise
+                    break
+        finally:
+            os.close(fd)
+        if leave_bytes:
+            size = self.filler.stat().st_size
+            os.truncate(self.filler, max(0, size - leave_bytes))
+
+    def free(self) -> None:
+        """Remove the filler: the filesystem has room again."""
+        self.filler.unlink(missing_ok=True)
+
+    def read_only(self, on: bool = True) -> None:
+        """Remount read-only (every write fails with ``EROFS``) or writable again.  A
+        read-only remount fails while a file on it is open for writing."""
+        subprocess.run(["mount", "-o", f"remount,{'ro' if on else 'rw'}", str(self.path)],
+                       check=True, capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[SmallDisk]:
+    """A 256 KiB tmpfs under ``tmp_path`` (skips cleanly without root or ``mount``); always
+    unmounted afterwards (lazily if something still holds it)."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root and mount(8)")
+    d = tmp_path / "disk"
+    d.mkdir()
+    size_kib = 256
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k,mode=0755", "tmpfs",
+                        str(d)], capture_output=True, timeout=30)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
+    try:
+        yield SmallDisk(d, size_kib)
+    finally:
+        if subprocess.run(["umount", str(d)], capture_output=True, timeout=30).returncode:
+            with contextlib.suppress(subprocess.SubprocessError):
+                subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=30)

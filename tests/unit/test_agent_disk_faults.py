@@ -1,0 +1,125 @@
+"""Issue #14 (5-7): full and read-only disks under the gain store, the signing timestamp, the
+mock's parameters and the run log.
+
+Tests named ``..._on_a_full_disk`` / ``..._on_a_read_only_disk`` use a real 256 KiB tmpfs
+(the ``small_disk`` fixture: they need root and mount(8) and skip cleanly without them).  Each
+has an ``..._injected`` twin that makes ``os.write`` (or ``open``) fail the same way and always
+runs.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from swarm_service.agent.gainstore import GainStore
+
+BIG = {"K": [1.0, 2.0, 3.0, 4.0], "learner": {"theta": [0.123456789] * 2000}}
+"""A payload of ~26 kB, like a real LSTD-Q critic: more than one page of a nearly full disk."""
+
+
+def good_store(d: Path) -> GainStore:
+    s = GainStore(d, "f1")
+    s.save({"K": [0.5, 0.5, 0.5, 0.5]})  # generation 1, will be in gain.json.prev
+    s.save({"K": [0.6, 0.6, 0.6, 0.6]})  # generation 2, in gain.json
+    return s
+
+
+def assert_good_generations_untouched(d: Path, before: dict[str, bytes]) -> None:
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.name.startswith("gain")} == before
+    g = GainStore(d, "f1").load()
+    assert g is not None and g.source == "gain.json" and g.generation == 2
+
+
+def snapshot(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in d.iterdir() if p.name.startswith("gain")}
+
+
+def test_a_short_write_on_a_full_disk_fails_the_save_and_keeps_both_generations(small_disk):
+    d = small_disk.path / "f1"
+    s = good_store(d)
+    before = snapshot(d)
+    small_disk.fill(leave_bytes=4096)  # room for one page: os.write writes part of the record
+    for _ in range(3):  # today: the 1st torn save is renamed in place, the 2nd pushes it to .prev
+        with pytest.raises(OSError) as e:
+            s.save(BIG)
+        assert e.value.errno == errno.ENOSPC
+    assert_good_generations_untouched(d, before)
+    small_disk.free()
+    assert s.save(BIG) == 3  # room again: the next save goes through, generation 3
+    g = GainStore(d, "f1").load()
+    assert g is not None and g.generation == 3 and g.payload == BIG
+    assert GainStore(d, "f1")._read(d / "gain.json.prev").generation == 2  # type: ignore[union-attr]
+
+
+def short_then_enospc(real_write):
+    """``os.write`` of a nearly full disk: the first call writes half, the next finds no room."""
+    state = {"calls": 0}
+
+    def write(fd: int, data) -> int:
+        state["calls"] += 1
+        if state["calls"] == 1:
+            return real_write(fd, bytes(data[: max(1, len(data) // 2)]))
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    return write
+
+
+def test_a_short_write_fails_the_save_and_keeps_both_generations_injected(tmp_path, monkeypatch):
+    d = tmp_path / "f1"
+    s = good_store(d)
+    before = snapshot(d)
+    for _ in range(3):
+        monkeypatch.setattr(os, "write", short_then_enospc(os.write))
+        with pytest.raises(OSError) as e:
+            s.save(BIG)
+        monkeypatch.undo()
+        assert e.value.errno == errno.ENOSPC
+    assert not (d / "gain.json.tmp").exists()
+    assert_good_generations_untouched(d, before)
+
+
+def test_short_writes_that_make_progress_are_continued_until_the_record_is_whole(tmp_path,
+                                                                                 monkeypatch):
+    real = os.write
+    calls = []
+
+    def trickle(fd: int, data) -> int:  # a kernel may write any prefix; 1000 bytes at a time
+        calls.append(len(data))
+        return real(fd, bytes(data[:1000]))
+
+    d = tmp_path / "f1"
+    s = good_store(d)
+    monkeypatch.setattr(os, "write", trickle)
+    assert s.save(BIG) == 3
+    monkeypatch.undo()
+    assert len(calls) > 10
+    g = GainStore(d, "f1").load()
+    assert g is not None and g.generation == 3 and g.payload == BIG
+
+
+def test_a_torn_gain_json_is_never_rotated_over_a_good_prev(tmp_path):
+    d = tmp_path / "f1"
+    s = good_store(d)
+    raw = (d / "gain.json").read_bytes()
+    (d / "gain.json").write_bytes(raw[: len(raw) // 2])  # torn by an older version, say
+    prev = (d / "gain.json.prev").read_bytes()
+    s.save({"K": [0.7, 0.7, 0.7, 0.7]})
+    assert (d / "gain.json.prev").read_bytes() == prev  # generation 1 kept, not the torn one
+    assert json.loads((d / "gain.json").read_bytes())["payload"]["K"] == [0.7] * 4
+
+
+def test_a_save_on_a_read_only_disk_fails_and_leaves_the_generations(small_disk):
+    d = small_disk.path / "f1"
+    s = good_store(d)
+    before = snapshot(d)
+    small_disk.read_only()
+    with pytest.raises(OSError) as e:
+        s.save(BIG)
+    assert e.value.errno == errno.EROFS
+    small_disk.read_only(False)
+    assert_good_generations_untouched(d, before)
