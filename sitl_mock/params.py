@@ -148,6 +148,8 @@ class ParamStore:
         self.version = 0
         """Incremented on every change, so users can cache derived values."""
         self.dirty = False
+        self.save_errors = 0
+        """Saves that failed (full or read-only disk); the values stay dirty and in memory."""
 
     @staticmethod
     def _def(name: str) -> ParamDef:
@@ -194,22 +196,38 @@ class ParamStore:
                 self._values[k] = coerce(PARAM_BY_NAME[k], float(v))
         self.version += 1
 
-    def save(self) -> None:
-        """Atomically write values that differ from the defaults (temp file, fsync, replace)."""
+    def save(self) -> bool:
+        """Atomically write values that differ from the defaults (temp file, fsync, replace).
+
+        A failure (``ENOSPC``, ``EROFS``) is counted in ``save_errors`` and leaves the previous
+        file in place and the store dirty, so the next periodic save tries again: a full disk
+        never stops the simulated vehicles.  (The buffered file write continues short writes
+        itself and raises on a failing one; the rename happens only after the fsync.)
+        Returns whether the values are on disk.
+        """
         if self.path is None:
             self.dirty = False
-            return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+            return True
         changed = {k: v for k, v in self._values.items() if v != self._defaults[k]}
         payload = json.dumps({"format": 1, "params": changed}, indent=1, sort_keys=True)
-        fd, tmp = tempfile.mkstemp(prefix=".params.", dir=self.path.parent)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=".params.", dir=self.path.parent)
+        except OSError:
+            self.save_errors += 1
+            return False
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(payload)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.path)
+        except OSError:
+            Path(tmp).unlink(missing_ok=True)
+            self.save_errors += 1
+            return False
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
         self.dirty = False
+        return True

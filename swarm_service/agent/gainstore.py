@@ -16,7 +16,6 @@ back to ``gain.json.prev`` when the newest file is torn, corrupt or from another
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
 import json
 import math
@@ -25,6 +24,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from swarm_service.durable import write_verified
 
 FORMAT = "swarm-gain"
 VERSION = 1
@@ -82,7 +83,7 @@ class GainStore:
         self.dir.mkdir(parents=True, exist_ok=True)
         tmp = self.dir / "gain.json.tmp"
         try:
-            _write_verified(tmp, data)
+            write_verified(tmp, data)
             # the new record is complete and on disk: only now touch what is in place
             if self._intact(self.path):
                 os.replace(self.path, self.prev)
@@ -134,24 +135,3 @@ class GainStore:
                 return g
         return None
 
-
-def _write_verified(path: Path, data: bytes) -> None:
-    """Write ``data`` as the whole of a new file ``path``, fsync it and read it back.
-
-    ``os.write`` may write fewer bytes than asked (a nearly full filesystem); the rest is
-    written by the next call, which fails with ``ENOSPC`` when there is no room at all.
-    Raises ``OSError`` unless every byte is on disk.
-    """
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)
-            if n <= 0:  # no progress and no error: treat as a full disk, never loop
-                raise OSError(errno.ENOSPC, "write made no progress", str(path))
-            view = view[n:]
-        os.fsync(fd)
-        if os.fstat(fd).st_size != len(data) or os.pread(fd, len(data) + 1, 0) != data:
-            raise OSError(errno.EIO, "record read back differs from what was written", str(path))
-    finally:
-        os.close(fd)

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from swarm_service.durable import write_all_fd
 from swarm_service.mavlink.errors import SigningError
 from swarm_service.mavlink.framing import RawFrame
 
@@ -160,8 +161,10 @@ class SignatureVerifier:
 class TimestampStore:
     """Persists the outgoing signing timestamp so a restart never reuses old timestamps.
 
-    The file holds one decimal integer; it is replaced atomically (write, fsync, rename).
-    A missing file reads as 0; a corrupt one raises :class:`SigningError`.
+    The file holds one decimal integer; it is replaced atomically (write every byte, fsync,
+    read back, rename), so a full disk can never leave a torn, *smaller* number in place (a
+    restart would reuse timestamps): a failed save raises ``OSError`` and leaves the previous
+    file untouched.  A missing file reads as 0; a corrupt one raises :class:`SigningError`.
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -186,10 +189,10 @@ class TimestampStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".sigts.", dir=self.path.parent)
         try:
-            with os.fdopen(fd, "w", encoding="ascii") as fh:
-                fh.write(f"{timestamp}\n")
-                fh.flush()
-                os.fsync(fh.fileno())
+            try:
+                write_all_fd(fd, f"{timestamp}\n".encode("ascii"), tmp)
+            finally:
+                os.close(fd)
             os.replace(tmp, self.path)
         except BaseException:
             with contextlib.suppress(OSError):

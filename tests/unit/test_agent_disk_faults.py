@@ -123,3 +123,92 @@ def test_a_save_on_a_read_only_disk_fails_and_leaves_the_generations(small_disk)
     assert e.value.errno == errno.EROFS
     small_disk.read_only(False)
     assert_good_generations_untouched(d, before)
+
+
+# ------------------------------------------------------------------ signing timestamp
+
+NOW = 123_456_789_012
+
+
+def test_signing_timestamp_on_a_full_disk_keeps_the_stored_value_and_the_link_signing(
+        small_disk):
+    from swarm_service.mavlink.signing import RESERVE_AHEAD, OutgoingTimestamps, TimestampStore
+
+    store = TimestampStore(small_disk.path / "f1" / "signing_timestamp")
+    wall = [NOW]
+    out = OutgoingTimestamps(store, lambda: wall[0])
+    first = out.next()
+    assert store.load() == first + RESERVE_AHEAD
+    small_disk.fill()
+    wall[0] += RESERVE_AHEAD  # the reservation is due again, the disk is full
+    assert out.next() == NOW + RESERVE_AHEAD and out.next() == NOW + RESERVE_AHEAD + 1
+    assert out.save_errors == 2
+    assert store.load() == first + RESERVE_AHEAD  # the previous reservation, whole
+    assert [p.name for p in store.path.parent.iterdir()] == ["signing_timestamp"]
+    small_disk.free()
+    out.next()
+    assert out.saves == 2 and store.load() > NOW + RESERVE_AHEAD + 1
+
+
+def test_signing_timestamp_short_write_fails_and_keeps_the_stored_value_injected(
+        tmp_path, monkeypatch):
+    from swarm_service.mavlink.signing import TimestampStore
+
+    store = TimestampStore(tmp_path / "signing_timestamp")
+    store.save(NOW)
+    monkeypatch.setattr(os, "write", short_then_enospc(os.write))
+    with pytest.raises(OSError) as e:
+        store.save(NOW * 10)  # a torn "12345678901" would read back as a smaller number
+    monkeypatch.undo()
+    assert e.value.errno == errno.ENOSPC
+    assert store.load() == NOW
+    assert [p.name for p in tmp_path.iterdir()] == ["signing_timestamp"]
+
+
+# ------------------------------------------------------------------ the mock's parameters
+
+
+def mock_params(path: Path):
+    from sitl_mock.params import ParamStore
+
+    store = ParamStore(path=path)
+    store.set("SIM_WIND_SPD", 3.0)
+    assert store.save() and not store.dirty
+    return store
+
+
+def test_mock_parameters_on_a_full_disk_stay_dirty_and_are_saved_when_there_is_room(
+        small_disk):
+    from sitl_mock.params import ParamStore
+
+    path = small_disk.path / "mock" / "params.json"
+    store = mock_params(path)
+    before = path.read_bytes()
+    small_disk.fill()
+    store.set("SIM_WIND_SPD", 4.0)
+    assert store.save() is False  # today: OSError out of the mock's run loop
+    assert store.dirty and store.save_errors == 1 and path.read_bytes() == before
+    assert [p.name for p in path.parent.iterdir()] == ["params.json"]
+    small_disk.free()
+    assert store.save() and not store.dirty
+    again = ParamStore(path=path)
+    again.load()
+    assert again.get("SIM_WIND_SPD") == 4.0
+
+
+def test_mock_parameters_on_a_read_only_disk_are_counted_not_raised_injected(tmp_path,
+                                                                            monkeypatch):
+    import tempfile
+
+    path = tmp_path / "params.json"
+    store = mock_params(path)
+    before = path.read_bytes()
+
+    def erofs(*a, **k):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(tempfile, "mkstemp", erofs)
+    store.set("SIM_WIND_SPD", 4.0)
+    assert store.save() is False
+    monkeypatch.undo()
+    assert store.dirty and store.save_errors == 1 and path.read_bytes() == before
