@@ -212,3 +212,107 @@ def test_mock_parameters_on_a_read_only_disk_are_counted_not_raised_injected(tmp
     assert store.save() is False
     monkeypatch.undo()
     assert store.dirty and store.save_errors == 1 and path.read_bytes() == before
+
+
+# ------------------------------------------------------------------ the run log
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_run_log_on_a_full_disk_drops_and_counts_records_warns_once_and_resumes(small_disk):
+    from swarm_service.agent.runlog import RunLog, read_records
+
+    p = small_disk.path / "f1" / "agent.jsonl"
+    warnings: list[str] = []
+    log = RunLog(p, "f1", warn=warnings.append)
+    log.write("start")
+    small_disk.fill()
+    for i in range(50):
+        log.write("telemetry", i=i, K=[0.123456789] * 50)  # today: OSError out of the tick
+    assert log.write_errors >= 40  # (a few fit in the rest of the log's last page)
+    assert len(warnings) == 1 and "No space left on device" in warnings[0]
+    assert "log_write_errors" in warnings[0]
+    small_disk.free()
+    log.write("stop")
+    log.close()
+    assert len(warnings) == 2 and "written again" in warnings[1]
+    recs = read_records(p)
+    assert recs[0]["type"] == "start" and recs[-1]["type"] == "stop"
+    gap = recs[-2]
+    assert gap["type"] == "log_gap" and gap["lost_records"] == log.write_errors
+    kept = [r["i"] for r in recs if r["type"] == "telemetry"]
+    assert len(kept) + log.write_errors == 50
+
+
+def test_a_run_log_write_that_fails_half_way_leaves_a_line_readers_skip_injected(
+        tmp_path, monkeypatch):
+    from swarm_service.agent.runlog import RunLog, read_records
+
+    p = tmp_path / "agent.jsonl"
+    warnings: list[str] = []
+    log = RunLog(p, "f1", warn=warnings.append)
+    log.write("start")
+    monkeypatch.setattr(os, "write", short_then_enospc(os.write))
+    log.write("telemetry", i=1)  # half a line on disk, then ENOSPC
+    monkeypatch.undo()
+    assert log.write_errors == 1 and len(warnings) == 1
+    assert not p.read_bytes().endswith(b"\n")
+    log.write("stop")
+    log.close()
+    assert [r["type"] for r in read_records(p)] == ["start", "log_gap", "stop"]
+
+
+def test_a_run_log_on_a_read_only_disk_does_not_stop_the_agent_and_is_reopened(small_disk):
+    from swarm_service.agent.runlog import RunLog, read_records
+
+    (small_disk.path / "f1").mkdir()
+    small_disk.read_only()
+    p = small_disk.path / "f1" / "agent.jsonl"
+    clock = FakeClock()
+    warnings: list[str] = []
+    log = RunLog(p, "f1", warn=warnings.append, clock=clock, retry_s=5.0)  # today: OSError
+    log.write("start")
+    log.write("telemetry", i=0)
+    assert log.write_errors == 2 and len(warnings) == 1
+    assert "cannot be opened" in warnings[0] and "Read-only file system" in warnings[0]
+    small_disk.read_only(False)
+    log.write("telemetry", i=1)  # not retried before retry_s: still lost
+    clock.t = 5.0
+    log.write("telemetry", i=2)
+    log.close()
+    assert log.write_errors == 3
+    recs = read_records(p)
+    assert [(r["type"], r.get("i")) for r in recs] == [("log_gap", None), ("telemetry", 2)]
+    assert recs[0]["lost_records"] == 3
+
+
+def test_a_run_log_that_cannot_be_opened_is_retried_later_injected(tmp_path, monkeypatch):
+    from swarm_service.agent.runlog import RunLog, read_records
+
+    p = tmp_path / "agent.jsonl"
+    real_open = os.open
+
+    def erofs_for_the_log(path, *a, **k):
+        if Path(path) == p:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(os, "open", erofs_for_the_log)
+    clock = FakeClock()
+    log = RunLog(p, "f1", clock=clock, retry_s=5.0)
+    log.write("start")
+    clock.t = 10.0
+    log.write("telemetry", i=0)  # retried, still failing
+    monkeypatch.undo()
+    log.write("telemetry", i=1)  # within retry_s of the last attempt
+    clock.t = 15.0
+    log.write("telemetry", i=2)
+    log.close()
+    assert log.write_errors == 3
+    assert [r["type"] for r in read_records(p)] == ["log_gap", "telemetry"]
