@@ -24,6 +24,14 @@ in between, the freeze stays.  The agent also freezes the learner itself
 (:meth:`LearnerWorker.freeze`, ``"plant_change"``) when it sees the vehicle change, and
 restarts it (:meth:`LearnerWorker.relearn`) once the new vehicle is identified, with the
 guard's model and references re-based on it (:meth:`LearnerWorker.rebase`).
+
+The worker thread never dies silently.  A failing ``on_accepted`` (the gain store on a full or
+read-only disk) is a *save error*: the accepted gain is in use and in memory, learning goes on,
+the failure is counted (``save_errors``) and reported once per streak (:meth:`take_notices`),
+and the save is retried every ``save_retry_s`` and once more at close.  Any other exception in
+the worker (the learner or the guard raising) is a *learner error*: learning freezes for good
+(``frozen_reason = "learner_error"``, ``error`` says what; no relearn unfreezes it) and the last
+accepted gain flies on.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -104,6 +113,25 @@ class LearnerCounters:
     relearns: int = 0
     """Critic restarts after a freeze (reset by an accepted update)."""
     relearns_total: int = 0
+    saves: int = 0
+    """Accepted gains persisted by ``on_accepted`` (retries included)."""
+    save_errors: int = 0
+    """``on_accepted`` calls that failed (telemetry: gain_save_errors)."""
+    save_pending: bool = False
+    """The newest accepted gain is not saved yet (retried every ``save_retry_s``)."""
+    last_save_error: str = ""
+    error: str = ""
+    """An unexpected exception in the worker, ``"Type: message"``; learning is frozen."""
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something the worker thread wants said once (a run-log record and a progress line)."""
+
+    kind: str
+    """"gain_save_failed" or "gain_saved"."""
+    message: str
+    fields: dict[str, Any]
 
 
 class LearnerWorker:
@@ -115,7 +143,8 @@ class LearnerWorker:
                  queue_size: int = 4, sleep: Callable[[float], None] = time.sleep,
                  reference_P: Array | None = None, p_trust_region: float = 10.0,
                  relearn_after_s: float | None = 10.0, max_relearns: int = 3,
-                 p_diverged_after: int = 3, restart_after_rejections: int = 0) -> None:
+                 p_diverged_after: int = 3, restart_after_rejections: int = 0,
+                 save_retry_s: float = 5.0) -> None:
         self.learner = learner
         self._guard = (Ad, Bd, limits)
         """The guard's model and limits, swapped as one tuple (read by the worker thread)."""
@@ -141,6 +170,10 @@ class LearnerWorker:
         cost centred on ``centre`` when given)."""
         self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
         self.error: BaseException | None = None
+        """The exception that stopped the worker thread (read by :meth:`poll`)."""
+        self.save_retry_s = save_retry_s
+        self._last_save_try_s = -float("inf")
+        self._notices: deque[Notice] = deque(maxlen=16)
 
     def __enter__(self) -> LearnerWorker:
         self._thread.start()
@@ -206,18 +239,64 @@ class LearnerWorker:
                 continue
             if ok:
                 self.learner.accept(c)
-                if self.on_accepted is not None:
-                    self.on_accepted(self.learner)
+                self._save()
             else:
                 self.learner.reject(c)
+
+    def _save(self) -> None:
+        """Persist the learner's accepted state through ``on_accepted``; a failure is a save
+        error (counted, said once per streak, retried), never the end of learning."""
+        if self.on_accepted is None:
+            return
+        cn = self.counters
+        self._last_save_try_s = self.clock()
+        try:
+            self.on_accepted(self.learner)
+        except Exception as e:  # a full or read-only disk: the gain flies on from memory
+            cn.save_errors += 1
+            cn.last_save_error = f"{type(e).__name__}: {e}"
+            if not cn.save_pending:
+                cn.save_pending = True
+                self._notices.append(Notice(
+                    "gain_save_failed",
+                    f"the accepted gain could not be saved ({cn.last_save_error}); flying and "
+                    f"learning on with it in memory, retrying every {self.save_retry_s:g} s",
+                    {"error": cn.last_save_error, "save_errors": cn.save_errors}))
+            return
+        cn.saves += 1
+        if cn.save_pending:
+            cn.save_pending = False
+            self._notices.append(Notice(
+                "gain_saved", f"the accepted gain is saved again (after {cn.save_errors} "
+                "failed saves in all)", {"save_errors": cn.save_errors}))
+
+    def _retry_save(self) -> None:
+        if (self.counters.save_pending
+                and self.clock() - self._last_save_try_s >= self.save_retry_s):
+            self._save()
+
+    def take_notices(self) -> list[Notice]:
+        """What the worker thread has to say since the last call (called by the tick)."""
+        out: list[Notice] = []
+        while self._notices:
+            out.append(self._notices.popleft())
+        return out
 
     def _run(self) -> None:
         try:
             while True:
-                item = self._in.get()
+                try:  # while a save is pending, wake up to retry it even without samples
+                    item = self._in.get(
+                        timeout=self.save_retry_s if self.counters.save_pending else None)
+                except queue.Empty:
+                    self._retry_save()
+                    continue
                 self._apply_decisions()
                 if item is None:
+                    if self.counters.save_pending:
+                        self._save()  # a clean stop: one more try
                     return
+                self._retry_save()
                 xi, u, xi_next, t_sub = item
                 if self.inject_delay_s > 0:
                     self._sleep(self.inject_delay_s)
@@ -227,7 +306,7 @@ class LearnerWorker:
                     Ad, Bd, limits = self._guard
                     reason = check_candidate(c.K, c.P, self.K, Ad, Bd, limits)
                 self._out.put(StepResult(c, reason, t_sub, self.clock()))
-        except BaseException as e:  # reported by the tick; the controller keeps flying
+        except BaseException as e:  # the tick freezes learning on it; the controller flies on
             self.error = e
 
     def poll(self, now_s: float) -> list[GainEvent]:
@@ -236,6 +315,10 @@ class LearnerWorker:
         Called from the control tick; cheap when nothing finished.
         """
         events: list[GainEvent] = []
+        if self.error is not None and not self.counters.error:
+            err = self.error
+            self.counters.error = f"{type(err).__name__}: {err}"[:200]
+            self.freeze("learner_error", now_s)
         self._maybe_relearn(now_s)
         while True:
             try:
@@ -306,8 +389,8 @@ class LearnerWorker:
         cn = self.counters
         if not cn.frozen or self.relearn_after_s is None or cn.frozen_at_s is None:
             return
-        if cn.frozen_reason == "plant_change":
-            return  # the agent restarts it when the new vehicle is identified
+        if cn.frozen_reason in ("plant_change", "learner_error"):
+            return  # the agent restarts it when the new vehicle is identified; an error stays
         if cn.relearns >= self.max_relearns or not hasattr(self.learner, "reset"):
             return
         if now_s - cn.frozen_at_s < self.relearn_after_s:
@@ -327,15 +410,21 @@ class LearnerWorker:
 
     def freeze(self, why: str, now_s: float) -> None:
         """Stop learning now and fly the last accepted gain (a freeze for another reason
-        is replaced: the caller knows better why the data are no good)."""
+        is replaced: the caller knows better why the data are no good; a learner error
+        stays the reason)."""
         cn = self.counters
+        if cn.error:
+            why = "learner_error"
         cn.frozen, cn.frozen_reason, cn.frozen_at_s = True, why, now_s
 
     def relearn(self, centre: Array | None = None) -> None:
         """Unfreeze with a fresh critic around the gain in use, its cost centred on
         ``centre`` (``[ξ; u]`` at the operating point) when given.  Counts as a restart
-        only for a freeze the worker decided itself."""
+        only for a freeze the worker decided itself.  Nothing restarts a learner that
+        failed (``error``): its thread has ended."""
         cn = self.counters
+        if cn.error:
+            return
         self._decisions.put((None, False, None if centre is None else np.array(centre)))
         cn.frozen, cn.frozen_reason, cn.frozen_at_s = False, "", None
         cn.consecutive_rejections = 0
@@ -355,4 +444,5 @@ class LearnerWorker:
                 "accepted": cn.accepted, "rejected": dict(cn.rejected),
                 "dropped_samples": cn.dropped_samples, "frozen": cn.frozen,
                 "critic_restarts": cn.critic_restarts,
-                "frozen_reason": cn.frozen_reason, "relearns": cn.relearns_total}
+                "frozen_reason": cn.frozen_reason, "relearns": cn.relearns_total,
+                "saves": cn.saves, "save_errors": cn.save_errors, "error": cn.error}

@@ -316,3 +316,162 @@ def test_a_run_log_that_cannot_be_opened_is_retried_later_injected(tmp_path, mon
     log.close()
     assert log.write_errors == 3
     assert [r["type"] for r in read_records(p)] == ["log_gap", "telemetry"]
+
+
+# ------------------------------------------------------------------ the learner worker
+
+
+def scripted_worker(on_accepted, n_candidates: int, clock, observe_error_at: int | None = None):
+    """A LearnerWorker over a learner that proposes ``n_candidates`` acceptable gains (the
+    model's Riccati gain, P within 5 % of P*), one per sample."""
+    import numpy as np
+
+    from swarm_service.agent.learning import LearnerWorker
+    from swarm_service.control.guard import GuardLimits
+    from swarm_service.control.hdp import Candidate
+    from swarm_service.control.models import altitude
+    from swarm_service.control.riccati import dare
+
+    pr = altitude()
+    Ad, Bd = pr.discrete
+    nominal = dare(Ad, Bd, pr.Qd, pr.Rd)
+
+    class Scripted:
+        kind = "scripted"
+
+        def __init__(self) -> None:
+            self.K = np.array(nominal.K)
+            self.seen = 0
+
+        def observe(self, xi, u, xi_next):
+            self.seen += 1
+            if observe_error_at is not None and self.seen == observe_error_at:
+                raise RuntimeError("critic update failed")
+            if self.seen > n_candidates:
+                return None
+            return Candidate(K=np.array(nominal.K), P=nominal.P * (1.0 + 0.01 * self.seen),
+                             theta=np.zeros(3), samples=50 + self.seen)
+
+        def accept(self, c):
+            self.K = c.K
+
+        def reject(self, c):
+            pass
+
+    w = LearnerWorker(Scripted(), Ad, Bd, GuardLimits(), 0.5, clock, on_accepted=on_accepted,
+                      reference_P=nominal.P, queue_size=1000)
+    w.save_retry_s = 5.0  # the default, set here so that the test reads without it
+    return w, np.zeros(4)
+
+
+def wait_until(pred, timeout_s: float = 10.0) -> None:
+    import threading
+    import time
+
+    tick = threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, "condition not reached in time"
+        tick.wait(0.005)
+
+
+def run_samples(w, z, n: int, now_s: float = 0.0) -> list:
+    """Submit ``n`` samples one by one, each after the previous step was polled (so that its
+    decision is applied, and its gain saved, before the next step)."""
+    events = []
+    for _ in range(n):
+        steps = w.counters.steps
+        w.submit(z, z[:1], z)
+        wait_until(lambda s=steps: (events.extend(w.poll(now_s)) or w.counters.steps > s))
+    return events
+
+
+def test_a_failing_gain_save_keeps_learning_counts_and_retries_injected():
+    import threading
+
+    clock = FakeClock()
+    failing = [True]
+    saved: list[int] = []
+
+    def persist(lr) -> None:
+        if failing[0]:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), "state/f1/gain.json.tmp")
+        saved.append(1)
+
+    w, z = scripted_worker(persist, 6, clock)
+    with w:
+        events = run_samples(w, z, 7)
+        wait_until(lambda: w.counters.save_errors == 6)  # the 6th decision applied by the 7th
+        assert [e.accepted for e in events] == [True] * 6  # today: 1 accepted, thread dead
+        c = w.counters
+        assert not c.frozen and c.error == "" and w.error is None and c.save_pending
+        assert c.dropped_samples == 0 and any(t.name == "learner" for t in threading.enumerate())
+        notices = w.take_notices()
+        assert [n.kind for n in notices] == ["gain_save_failed"]  # once per streak
+        assert "Read-only file system" in notices[0].message
+        failing[0] = False
+        clock.t = 5.0  # the retry is due: the next sample saves the gain in use, no new one
+        run_samples(w, z, 1)
+        wait_until(lambda: w.counters.saves == 1)
+        assert not w.counters.save_pending and saved == [1]
+        assert [n.kind for n in w.take_notices()] == ["gain_saved"]
+    assert w.snapshot()["save_errors"] == 6
+
+
+def test_a_pending_save_is_retried_even_when_no_sample_comes():
+    """A frozen learner gets no samples; the worker still wakes every ``save_retry_s``."""
+    import time
+
+    failing = [True]
+
+    def persist(lr) -> None:
+        if failing[0]:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    w, z = scripted_worker(persist, 1, time.monotonic)
+    w.save_retry_s = 0.05
+    with w:
+        run_samples(w, z, 2)
+        wait_until(lambda: w.counters.save_errors >= 1)
+        failing[0] = False
+        wait_until(lambda: w.counters.saves == 1)  # no sample submitted since
+
+
+def test_a_gain_store_on_a_read_only_disk_keeps_learning_and_saves_when_writable(small_disk):
+    d = small_disk.path / "f1"
+    store = GainStore(d, "f1")
+    store.save({"K": [0.0] * 4})
+    small_disk.read_only()
+    clock = FakeClock()
+    w, z = scripted_worker(lambda lr: store.save({"K": lr.K.ravel().tolist()}), 4, clock)
+    with w:
+        events = run_samples(w, z, 5)
+        wait_until(lambda: w.counters.save_errors == 4)
+        assert sum(e.accepted for e in events) == 4 and not w.counters.frozen
+        assert GainStore(d, "f1").load().payload == {"K": [0.0] * 4}  # type: ignore[union-attr]
+        small_disk.read_only(False)
+        clock.t = 5.0
+        run_samples(w, z, 1)
+        wait_until(lambda: w.counters.saves == 1)
+    g = GainStore(d, "f1").load()
+    assert g is not None and g.generation == 2 and g.payload["K"] == w.K.ravel().tolist()
+
+
+def test_an_unexpected_learner_error_freezes_learning_with_its_reason_for_good():
+    clock = FakeClock()
+    w, z = scripted_worker(None, 10, clock, observe_error_at=3)
+    with w:
+        run_samples(w, z, 2)
+        w.submit(z, z[:1], z)  # the 3rd sample: observe raises in the worker thread
+        wait_until(lambda: w.error is not None)
+        w.poll(1.0)
+        c = w.counters
+        assert c.frozen and c.frozen_reason == "learner_error"  # today: not frozen, unseen
+        assert c.error == "RuntimeError: critic update failed"
+        assert w.snapshot()["error"] == c.error
+        w.relearn()
+        w.freeze("plant_change", 2.0)
+        w.poll(1000.0)  # long after relearn_after_s
+        assert c.frozen and c.frozen_reason == "learner_error"
+        w.submit(z, z[:1], z)  # frozen: not queued, not counted as dropped
+        assert c.dropped_samples == 0
