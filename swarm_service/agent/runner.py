@@ -14,6 +14,7 @@ disarm, save, close everything.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import sys
@@ -38,6 +39,7 @@ from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, Vehicle
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
+from swarm_service.agent.readiness import notify_ready
 from swarm_service.agent.runlog import RunLog
 from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_sources
 from swarm_service.control.estimator import VerticalKalman
@@ -178,7 +180,8 @@ class Agent:
         self.pr = build_problem(cfg)
         base = opts.state_dir or Path(cfg.state_dir)
         self.state_dir = base / self.me.id
-        self.log = RunLog(opts.log_path or (self.state_dir / "agent.jsonl"), self.me.id)
+        self.log = RunLog(opts.log_path or (self.state_dir / "agent.jsonl"), self.me.id,
+                          warn=self.progress, clock=clock)  # a full disk degrades, never stops
         self.store = GainStore(self.state_dir, self.me.id)
         self.health = Health()
         self.loop = FixedRateLoop(cfg.timing.period_s, clock, time.sleep)
@@ -347,6 +350,7 @@ class Agent:
                 self.progress(f"{me.id}: airborne at {pos.altitude_m:.2f} m; control loop "
                               f"at {1 / cfg.timing.period_s:.0f} Hz")
                 self._setup_controller(VerticalState(pos.altitude_m, pos.climb_rate_mps))
+                notify_ready()  # swarm launch: this run reached flight (not a crash loop)
                 try:
                     if self.worker is not None:
                         with self.worker:
@@ -705,6 +709,9 @@ class Agent:
                 if out is not None and out.sample is not None:
                     self.worker.submit(*out.sample)
                 events = self.worker.poll(t)
+                for notice in self.worker.take_notices():  # gain saves failing / working again
+                    self.log.write(notice.kind, **notice.fields)
+                    self.progress(f"{me.id}: {notice.message}")
                 for ev in events:
                     if ev.accepted:
                         self.follower.set_gain(np.array(ev.new_K))
@@ -724,12 +731,14 @@ class Agent:
                     if why != "plant_change":  # that one says so when identified
                         self.progress(f"{me.id}: learning restarted with a fresh critic "
                                       f"(restart {snap.relearns_total})")
-                if snap.frozen and not self._reported_frozen:
+                if snap.frozen and (not self._reported_frozen or (
+                        snap.error and self._frozen_reason != "learner_error")):
                     self._reported_frozen = True
                     self._frozen_reason = snap.frozen_reason
+                    why = snap.frozen_reason + (f": {snap.error}" if snap.error else "")
                     self.log.write("learner_frozen", reason=snap.frozen_reason,
-                                   K=self.follower.K.ravel().tolist())
-                    self.progress(f"{me.id}: learning frozen ({snap.frozen_reason}); flying the "
+                                   error=snap.error, K=self.follower.K.ravel().tolist())
+                    self.progress(f"{me.id}: learning frozen ({why}); flying the "
                                   f"last accepted gain {np.round(self.follower.K, 4).tolist()}")
         if healthy:
             if mode.flying:
@@ -817,6 +826,9 @@ class Agent:
                 "gain_updates_accepted": int(w.get("accepted", 0)),
                 "rejected_by_reason": dict(w.get("rejected", {})),
                 "learner_frozen": bool(w.get("frozen", False)),
+                "learner_error": str(w.get("error", "")),
+                "gain_save_errors": int(w.get("save_errors", 0)),
+                "log_write_errors": self.log.write_errors,
                 "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped,
                 "setpoints_refused": self.setpoints_refused}
 
@@ -843,6 +855,9 @@ class Agent:
             "rejected_by_reason": dict(w.get("rejected", {})),
             "learner_frozen": bool(w.get("frozen", False)),
             "learner_frozen_reason": str(w.get("frozen_reason", "")),
+            "learner_error": str(w.get("error", "")),
+            "gain_save_errors": int(w.get("save_errors", 0)),
+            "log_write_errors": self.log.write_errors,
             "link_recoveries": self.link_recoveries,
             "learner_relearns": int(w.get("relearns", 0)),
             "learner_dropped_samples": int(w.get("dropped_samples", 0)),
@@ -874,10 +889,12 @@ class Agent:
 
     def _land(self, link: Any) -> None:
         me = self.me
-        self.progress(f"{me.id}: landing ({self.health.land_reason or 'loop ended'})")
-        self.log.write("land", reason=self.health.land_reason)
         try:
+            # the command goes out before anything is written: a progress line or a run-log
+            # record on a full disk must never keep the drone in the air
             link.land()
+            self.progress(f"{me.id}: landing ({self.health.land_reason or 'loop ended'})")
+            self.log.write("land", reason=self.health.land_reason)
             hb = link.wait_disarmed(60.0)
             self.progress(f"{me.id}: landed and disarmed (mode {hb.mode_name})")
         except SwarmError as e:
@@ -890,7 +907,10 @@ def run_agent(cfg: SwarmConfig, opts: AgentOptions) -> int:
 
     def progress(s: str) -> None:
         if not opts.quiet:
-            print(s, file=sys.stderr, flush=True)
+            # stderr on a full disk (swarm launch's agents/<id>.log): the flight goes on;
+            # the run log counts its own losses (log_write_errors)
+            with contextlib.suppress(OSError):
+                print(s, file=sys.stderr, flush=True)
 
     agent = Agent(cfg, opts, progress=progress)
     agent.install_signal_handlers()

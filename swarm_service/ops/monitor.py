@@ -98,8 +98,12 @@ TELEMETRY_FIELDS: Mapping[str, str] = {
     "gain_rel_err": _NUMBER,
     "failsafe": _TEXT,
     "learner_frozen_reason": _TEXT,
+    "learner_error": _TEXT,
+    "gain_save_errors": _COUNT,
+    "log_write_errors": _COUNT,
 }
-OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason"})
+OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason",
+                             "learner_error", "gain_save_errors", "log_write_errors"})
 """Fields only followers publish (the leader has no learned gain), or that older agents do
 not publish yet."""
 
@@ -345,7 +349,8 @@ COLUMNS = (
     Column("AGENT", 10, True), Column("ROLE", 8, True), Column("MODE", 10, True),
     Column("ARMED", 5, True), Column("ALT_M", 7), Column("FERR_M", 7), Column("RATE_HZ", 7),
     Column("P99_MS", 7), Column("MISSES", 7), Column("GAIN_OK", 7), Column("GAIN_REJ", 8),
-    Column("UPD_AGE", 8), Column("NBR_AGE", 7), Column("HB_AGE", 7), Column("ZENOH", 5, True),
+    Column("UPD_AGE", 8), Column("NBR_AGE", 7), Column("HB_AGE", 7), Column("DISK_ERR", 8),
+    Column("ZENOH", 5, True),
     Column("HEALTH", 6, True), Column("FAILSAFE", 11, True), Column("SEEN", 6),
 )  # fmt: skip
 
@@ -375,13 +380,23 @@ def _age(v: float | None) -> str:
 
 
 def _failsafe_cell(v: Mapping[str, Any]) -> str:
-    """The agent's failsafe mode; ``FROZEN`` when its learning is frozen in NOMINAL."""
+    """The agent's failsafe mode; ``FROZEN`` when its learning is frozen in NOMINAL,
+    ``LEARN_ERR`` when it froze because the learner failed (``learner_error``)."""
     mode = v.get("failsafe")
     if not isinstance(mode, str):
         return "-"
+    if mode == "NOMINAL" and v.get("learner_error"):
+        return "LEARN_ERR"
     if mode == "NOMINAL" and v.get("learner_frozen"):
         return "FROZEN"
     return mode[:11]
+
+
+def _disk_errors(v: Mapping[str, Any]) -> int | None:
+    """Records the agent could not write plus gain saves that failed (a full or read-only
+    disk: it flies on, see swarm_service/agent/runlog.py); None from older agents."""
+    counts = [v[k] for k in ("log_write_errors", "gain_save_errors") if k in v]
+    return sum(counts) if counts else None
 
 
 def row_cells(row: AgentRow, now: float) -> list[str]:
@@ -406,6 +421,7 @@ def row_cells(row: AgentRow, now: float) -> list[str]:
         _age(v.get("last_update_age_s")),
         _age(row.neighbour_age_max_s()),
         _age(v.get("heartbeat_age_s")),
+        "-" if (disk := _disk_errors(v)) is None else str(disk),
         "alive" if row.alive else "gone",
         "-" if healthy is None else ("ok" if healthy else "BAD"),
         _failsafe_cell(v),
@@ -421,8 +437,12 @@ def _cell_colour(title: str, row: AgentRow, now: float) -> str:
         return "" if h is None else (_GREEN if h else _RED)
     if title == "FAILSAFE":
         fs = row.values.get("failsafe")
+        if fs == "NOMINAL" and row.values.get("learner_error"):
+            return _RED
         return "" if fs in (None, "NOMINAL") and not row.values.get("learner_frozen") else (
             _RED if fs in ("LINK_LOST", "LEADER_LAND") else _YELLOW)
+    if title == "DISK_ERR" and (_disk_errors(row.values) or 0) > 0:
+        return _YELLOW
     if title == "SEEN":
         stale = row.received_at_s is None or now - row.received_at_s > STALE_S
         return _YELLOW if stale else ""

@@ -435,3 +435,28 @@ def test_failsafe_column_shows_the_mode_and_a_frozen_learner() -> None:
     assert cells["f1"] == "LEADER_HOLD" and cells["f2"] == "FROZEN" and cells["leader"] == "-"
     coloured = render_table(list(m.rows.values()), now=100.1, colour=True)
     assert "\x1b[33mLEADER_HOLD" in coloured
+
+
+def test_monitor_shows_a_learner_error_and_the_disk_errors_of_an_agent() -> None:
+    """#14 (6, 7): an agent on a full disk counts what it could not write; a failed learner
+    freezes with its reason.  The table says both."""
+    m = SwarmModel(["leader", "f1", "f2"])
+    m.apply_telemetry("f1", tele(failsafe="NOMINAL", learner_frozen=True,
+                                 learner_frozen_reason="learner_error",
+                                 learner_error="RuntimeError: critic update failed",
+                                 gain_save_errors=2, log_write_errors=40), 100.0)
+    assert parse_telemetry(tele(learner_error="x", gain_save_errors=1, log_write_errors=0))[1] \
+        == []
+    assert parse_telemetry(tele(gain_save_errors=-1))[1] == ["gain_save_errors"]
+    m.apply_telemetry("f2", tele(failsafe="NOMINAL", gain_save_errors=0, log_write_errors=0),
+                      100.0)
+    m.sync_alive({"f1", "f2"})
+    lines = render_table(list(m.rows.values()), now=100.1).split("\n")
+    titles = [c.title for c in COLUMNS]
+    cells = {line.split()[0]: line.split() for line in lines[1:]}
+    assert cells["f1"][titles.index("FAILSAFE")] == "LEARN_ERR"
+    assert cells["f1"][titles.index("DISK_ERR")] == "42"
+    assert cells["f2"][titles.index("DISK_ERR")] == "0"
+    assert cells["f2"][titles.index("FAILSAFE")] == "NOMINAL"
+    coloured = render_table(list(m.rows.values()), now=100.1, colour=True)
+    assert "\x1b[31mLEARN_ERR" in coloured and "\x1b[33m      42" in coloured

@@ -9,6 +9,7 @@ runs.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -475,3 +476,79 @@ def test_an_unexpected_learner_error_freezes_learning_with_its_reason_for_good()
         assert c.frozen and c.frozen_reason == "learner_error"
         w.submit(z, z[:1], z)  # frozen: not queued, not counted as dropped
         assert c.dropped_samples == 0
+
+
+# ------------------------------------------------------------------ the agent
+
+
+def make_agent(tmp_path: Path, log_path: Path, progress=None):
+    from swarm_service import config
+    from swarm_service.agent.runner import Agent, AgentOptions
+    from swarm_service.ops.demo import demo_config
+
+    p = tmp_path / "swarm.toml"
+    p.write_text(demo_config(3, 21000, [31001, 31002, 31003], tmp_path / "state", "rls", 0.05))
+    return Agent(config.load(p), AgentOptions("f1", log_path=log_path), progress=progress)
+
+
+class LandingLink:
+    def __init__(self, calls: list) -> None:
+        self.calls = calls
+
+    def land(self):
+        self.calls.append("land command")
+
+    def wait_disarmed(self, timeout_s: float):
+        self.calls.append("wait disarmed")
+
+        class Hb:
+            mode_name = "LAND"
+
+        return Hb()
+
+
+def test_landing_sends_the_land_command_before_it_writes_anything(tmp_path):
+    """Writers that fail as on a full disk (an OSError from the progress stream and the run
+    log): the land command still goes out, first.  Today nothing is sent."""
+    calls: list = []
+
+    def failing_progress(s: str) -> None:
+        calls.append("progress")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    agent = make_agent(tmp_path, tmp_path / "f1.jsonl", progress=failing_progress)
+
+    def failing_log(kind: str, **fields) -> None:
+        calls.append(f"log {kind}")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    agent.log.write = failing_log  # type: ignore[method-assign]
+    # run_agent's progress never raises; this one does, after the command
+    with contextlib.suppress(OSError):
+        agent._land(LandingLink(calls))
+    assert calls and calls[0] == "land command"
+
+
+def test_an_agent_whose_run_log_cannot_be_opened_starts_with_logging_degraded(tmp_path):
+    """A real OSError without root: the log's folder is a regular file (``mkdir`` fails with
+    ``FileExistsError``/``NotADirectoryError``), like a read-only state directory."""
+    (tmp_path / "not-a-dir").write_text("x")
+    warnings: list[str] = []
+    agent = make_agent(tmp_path, tmp_path / "not-a-dir" / "f1.jsonl",
+                       progress=warnings.append)  # today: OSError out of Agent()
+    agent.log.write("start")
+    counters = agent._counters()
+    assert counters["log_write_errors"] == 1
+    assert counters["gain_save_errors"] == 0 and counters["learner_error"] == ""
+    assert len(warnings) == 1 and "cannot be opened" in warnings[0]
+
+
+def test_an_agent_on_a_read_only_state_dir_starts_with_logging_degraded(small_disk, tmp_path):
+    (small_disk.path / "f1").mkdir()
+    small_disk.read_only()
+    warnings: list[str] = []
+    agent = make_agent(tmp_path, small_disk.path / "f1" / "agent.jsonl",
+                       progress=warnings.append)
+    agent.log.write("start")
+    assert agent._counters()["log_write_errors"] == 1
+    assert "Read-only file system" in warnings[0]
