@@ -11,6 +11,7 @@ supervisor until SIGINT/SIGTERM, then has every drone land.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 import signal
@@ -18,6 +19,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -128,7 +130,22 @@ class LiveView:
 
 
 def _progress(msg: str) -> None:
-    print(f"swarm: {msg}", file=sys.stderr, flush=True)
+    # stderr redirected to a file on a full disk must not stop the supervisor: the drones
+    # are flying under it
+    with contextlib.suppress(OSError):
+        print(f"swarm: {msg}", file=sys.stderr, flush=True)
+
+
+def write_events(run_dir: Path, report: Callable[[str], None] = _progress) -> bool:
+    """``events.jsonl`` of a finished run; a full or read-only disk is reported, not raised
+    (the agents' own run logs stay where they are).  True if it was written."""
+    try:
+        merge_events(run_dir)
+    except OSError as e:
+        report(f"events.jsonl not written in {run_dir} ({e.strerror}); the agents' run logs "
+               f"are in {run_dir / 'agents'}")
+        return False
+    return True
 
 
 def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
@@ -277,8 +294,12 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
         raise ConfigError("--mock-param needs --with-mock")
     check_mock_params(mock_params, len(cfg.agents))
     run_dir = (run_dir or Path("runs") / time.strftime(f"{cfg.name}-%Y%m%d-%H%M%S")).resolve()
-    (run_dir / "agents").mkdir(parents=True, exist_ok=True)
-    (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    try:  # nothing flies yet: a run folder that cannot be written is an error now
+        (run_dir / "agents").mkdir(parents=True, exist_ok=True)
+        (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    except OSError as e:
+        raise ConfigError(f"--run-dir {run_dir}: cannot write the run folder "
+                          f"({e.strerror})") from None
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -322,6 +343,6 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    merge_events(run_dir)
-    _progress(f"run records in {run_dir} (swarm report {run_dir})")
+    if write_events(run_dir):
+        _progress(f"run records in {run_dir} (swarm report {run_dir})")
     return 0

@@ -8,6 +8,7 @@ telemetry and gain events merged in time order), ``summary.json`` and ``plots/*.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -144,15 +145,23 @@ def summarise(run_dir: Path) -> dict[str, Any]:
 
 
 def merge_events(run_dir: Path) -> Path:
-    """Write ``events.jsonl``: every agent's records, merged by wall time."""
+    """Write ``events.jsonl``: every agent's records, merged by wall time.
+
+    Raises ``OSError`` when it cannot be written (a full disk); the temporary file is then
+    removed and an ``events.jsonl`` already there is left as it was."""
     logs = load_logs(run_dir)
     recs = sorted((r for rs in logs.values() for r in rs), key=lambda r: r.get("t", 0.0))
     out = run_dir / "events.jsonl"
     tmp = out.with_suffix(".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        for r in recs:
-            f.write(json.dumps(r, separators=(",", ":")) + "\n")
-    tmp.replace(out)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            for r in recs:
+                f.write(json.dumps(r, separators=(",", ":")) + "\n")
+        tmp.replace(out)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return out
 
 

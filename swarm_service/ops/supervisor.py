@@ -2,9 +2,17 @@
 
 * argv builders are pure functions (:func:`agent_argv`, :func:`mock_argv`);
 * :class:`Supervisor` starts a set of processes all-or-none, restarts a child that exits
-  unexpectedly with exponential backoff, gives up on a crash loop (too many restarts in a
-  window) and reports it, and on shutdown stops them in order: agents first (SIGTERM → they
-  land and exit), then the mock; anything still alive after its grace period gets SIGKILL.
+  unexpectedly with exponential backoff, gives up on a crash loop and reports it, and on
+  shutdown stops them in order: agents first (SIGTERM → they land and exit), then the mock;
+  anything still alive after its grace period gets SIGKILL.
+* A crash loop is either too many exits in a window (``crash_loop``: a child dying at once),
+  or, for an agent, ``failed_runs`` non-zero exits in a row of runs that never reached flight,
+  however long each lasted (an agent pointed at the wrong autopilot times out after 30 s,
+  again and again).  An agent says it reached flight by writing ``READY=1`` to the pipe it
+  gets in ``SWARM_READY_FD`` (:mod:`swarm_service.agent.readiness`); such a run resets the
+  count, whatever its exit status.
+* A child's log that cannot be opened (a full or read-only disk) does not stop the
+  supervisor: the child starts with its output discarded, and that is reported.
 * An agent that exits with status 0 has *finished*: it landed (on a ``land`` command, after
   losing the leader, or because its vehicle disarmed under it) and is never restarted — a
   restarted agent over a landed vehicle would arm it and take off again.
@@ -22,7 +30,9 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
+from swarm_service.agent.readiness import READY_FD_ENV
 from swarm_service.errors import SwarmError
 
 
@@ -76,6 +86,12 @@ class Child:
     finished: bool = False
     """An agent that exited with status 0: its flight is over (it landed); not restarted."""
     exit_codes: list[int] = field(default_factory=list)
+    ready_fd: int | None = None
+    """Read end of the pipe the running agent writes ``READY=1`` to (agents only)."""
+    reached_flight: bool = False
+    """The current (or last) run said ``READY=1``."""
+    failed_runs: int = 0
+    """Non-zero exits in a row of runs that never reached flight."""
 
 
 class Supervisor:
@@ -85,11 +101,12 @@ class Supervisor:
                  backoff_s: tuple[float, float] = (1.0, 30.0),
                  crash_loop: tuple[int, float] = (5, 60.0),
                  agent_grace_s: float = 60.0, mock_grace_s: float = 5.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, failed_runs: int = 5) -> None:
         self.children: list[Child] = []
         self.report = report or (lambda s: None)
         self.backoff_s = backoff_s
         self.crash_loop = crash_loop
+        self.failed_runs = failed_runs
         self.agent_grace_s = agent_grace_s
         self.mock_grace_s = mock_grace_s
         self.clock = clock
@@ -106,12 +123,60 @@ class Supervisor:
         self.children.append(c)
         return c
 
+    def _open_log(self, c: Child) -> IO[bytes] | int:
+        try:
+            c.log_path.parent.mkdir(parents=True, exist_ok=True)
+            return open(c.log_path, "ab")  # closed by _spawn once the child has it
+        except OSError as e:
+            self.report(f"{c.name}: log {c.log_path} cannot be opened ({e.strerror}); its "
+                        "output is discarded")
+            return subprocess.DEVNULL
+
     def _spawn(self, c: Child) -> None:
-        c.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(c.log_path, "ab") as f:
-            c.proc = subprocess.Popen(c.argv, stdout=f, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, start_new_session=True,
-                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env.pop(READY_FD_ENV, None)
+        self._close_ready(c)
+        c.reached_flight = False
+        write_end: int | None = None
+        if c.kind == "agent":
+            c.ready_fd, write_end = os.pipe()
+            os.set_blocking(c.ready_fd, False)
+            env[READY_FD_ENV] = str(write_end)
+        try:
+            out = self._open_log(c)
+            try:
+                c.proc = subprocess.Popen(c.argv, stdout=out, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL, start_new_session=True,
+                                          env=env, pass_fds=() if write_end is None
+                                          else (write_end,))
+            finally:
+                if not isinstance(out, int):
+                    out.close()
+        finally:
+            if write_end is not None:
+                os.close(write_end)  # the child holds it now; EOF when it closes it
+
+    def _read_ready(self, c: Child) -> None:
+        """Take what the agent wrote to its readiness pipe (never blocks)."""
+        while c.ready_fd is not None:
+            try:
+                data = os.read(c.ready_fd, 256)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            if b"READY=1" in data:
+                c.reached_flight = True
+                c.failed_runs = 0
+            if not data:  # EOF: the agent closed it (after READY) or exited
+                self._close_ready(c)
+
+    @staticmethod
+    def _close_ready(c: Child) -> None:
+        fd, c.ready_fd = c.ready_fd, None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def start_all(self, settle_s: float = 1.0) -> None:
         """Start every child; if any fails to start or dies within ``settle_s``, stop all."""
@@ -146,15 +211,20 @@ class Supervisor:
                     self._spawn(c)
                     self.report(f"restarted {c.name} (restart #{c.restarts}), log {c.log_path}")
                 continue
+            self._read_ready(c)
             rc = c.proc.poll()
             if rc is None:
                 continue
+            self._read_ready(c)  # what it wrote before it exited
+            self._close_ready(c)
             c.exit_codes.append(rc)
             c.proc = None
             if rc == 0 and c.kind == "agent":
                 c.finished = True
                 self.report(f"{c.name} finished (status 0: its drone landed); not restarting")
                 continue
+            if c.kind == "agent" and not c.reached_flight:
+                c.failed_runs += 1
             n, window = self.crash_loop
             c.restart_times.append(now)
             recent = [t for t in c.restart_times if now - t <= window]
@@ -162,6 +232,12 @@ class Supervisor:
                 c.gave_up = True
                 self.report(f"{c.name}: crash loop ({len(recent)} exits in {window:.0f} s, last "
                             f"status {rc}); not restarting. Last output: {_tail(c.log_path)}")
+                continue
+            if c.failed_runs >= self.failed_runs:
+                c.gave_up = True
+                self.report(f"{c.name}: crash loop ({c.failed_runs} non-zero exits in a row "
+                            f"without ever reaching flight, last status {rc}); not "
+                            f"restarting. Last output: {_tail(c.log_path)}")
                 continue
             delay = min(self.backoff_s[0] * 2 ** c.restarts, self.backoff_s[1])
             c.restarts += 1
@@ -201,6 +277,8 @@ class Supervisor:
                     c.proc.wait(10)
                 if c.proc.returncode is not None:
                     c.exit_codes.append(c.proc.returncode)
+        for c in self.children:
+            self._close_ready(c)
 
 
 def _tail(path: Path, n: int = 400) -> str:

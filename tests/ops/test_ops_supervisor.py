@@ -160,3 +160,99 @@ def test_launch_refuses_mock_params_without_the_mock(tmp_path):
                         "--with-mock", "--mock-param", "GUID_TIMEOUT=x", "--run-dir",
                         str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--mock-param GUID_TIMEOUT: not a number" in r.stderr, r.stderr
+
+
+def poll_until(sup: Supervisor, done, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        sup.poll()
+        time.sleep(0.05)
+
+
+def test_an_agent_failing_before_flight_is_a_crash_loop_however_long_each_run_lasts(tmp_path):
+    """#14.8: f2 pointed at the wrong autopilot timed out every ~31 s and was restarted
+    forever (never 6 exits in 60 s).  A 1 ms window stands in for the long runs here: the
+    window rule never fires, the failed-runs rule does."""
+    messages: list[str] = []
+    with Supervisor(report=messages.append, backoff_s=(0.05, 0.1),
+                    crash_loop=(100, 0.001)) as sup:
+        sup.failed_runs = 3
+        c = sup.add("f2", sleeper(0.2, 1), tmp_path / "f2.log")
+        sup.start_all(settle_s=0.05)
+        poll_until(sup, lambda: c.gave_up or c.restarts > 6)
+    assert c.gave_up and c.failed_runs == 3 and c.exit_codes[:3] == [1, 1, 1]
+    assert c.restarts == 2
+    assert any("f2: crash loop (3 non-zero exits in a row without ever reaching flight"
+               in m for m in messages), messages
+
+
+def test_an_agent_that_reached_flight_before_each_exit_is_restarted_and_not_given_up(tmp_path):
+    flies_then_fails = [sys.executable, "-c",
+                        "import os, sys\n"
+                        "os.write(int(os.environ['SWARM_READY_FD']), b'READY=1\\n')\n"
+                        "sys.exit(1)\n"]
+    with Supervisor(backoff_s=(0.05, 0.1), crash_loop=(100, 0.001), failed_runs=2) as sup:
+        c = sup.add("f1", flies_then_fails, tmp_path / "f1.log")
+        sup.start_all(settle_s=0.0)
+        poll_until(sup, lambda: c.gave_up or c.restarts >= 4)
+        assert not c.gave_up and c.restarts >= 4 and c.failed_runs == 0
+        assert c.reached_flight
+
+
+def test_a_child_whose_log_cannot_be_opened_still_starts_and_says_so(tmp_path):
+    (tmp_path / "full").write_text("")  # a file where the log folder should be: mkdir fails
+    messages: list[str] = []
+    with Supervisor(report=messages.append, backoff_s=(0.05, 0.1)) as sup:
+        c = sup.add("f1", sleeper(0.2, 1), tmp_path / "full" / "f1.log")
+        sup.start_all(settle_s=0.0)  # today: OSError out of start_all
+        poll_until(sup, lambda: c.restarts >= 1 and c.proc is not None)
+        assert c.proc is not None and c.restarts >= 1  # restarted too (poll did not raise)
+    assert any("f1: log" in m and "cannot be opened" in m and "discarded" in m
+               for m in messages), messages
+
+
+def _run_folder(d: Path) -> Path:
+    from swarm_service.agent.runlog import RunLog
+
+    (d / "agents").mkdir(parents=True)
+    log = RunLog(d / "agents" / "f1.jsonl", "f1")
+    log.write("start")
+    log.close()
+    return d
+
+
+def test_events_that_cannot_be_written_are_reported_and_launch_goes_on(tmp_path):
+    """A real OSError without root: ``events.tmp`` is a folder, so it cannot be opened for
+    writing (as on a full or read-only disk).  Today ``swarm launch`` ends in a traceback."""
+    from swarm_service.ops.demo import write_events
+
+    run = _run_folder(tmp_path / "run")
+    (run / "events.tmp").mkdir()
+    messages: list[str] = []
+    assert write_events(run, messages.append) is False
+    assert len(messages) == 1 and "events.jsonl not written" in messages[0]
+    assert not (run / "events.jsonl").exists()
+    (run / "events.tmp").rmdir()
+    assert write_events(run, messages.append) and (run / "events.jsonl").exists()
+
+
+def test_events_on_a_full_disk_are_reported_and_leave_no_temporary_file(small_disk):
+    from swarm_service.ops.demo import write_events
+
+    run = _run_folder(small_disk.path / "run")
+    small_disk.fill()
+    messages: list[str] = []
+    assert write_events(run, messages.append) is False
+    assert "No space left on device" in messages[0]
+    assert sorted(p.name for p in run.iterdir()) == ["agents"]
+
+
+def test_launch_into_a_run_folder_that_cannot_be_written_is_one_clear_error(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(demo_config(3, 25000, [31001, 31002, 31003], tmp_path, "rls", 0.05))
+    (tmp_path / "file").write_text("")
+    r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "launch", str(p),
+                        "--run-dir", str(tmp_path / "file" / "run")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "cannot write the run folder" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
