@@ -128,6 +128,10 @@ def _agent(args: argparse.Namespace) -> int:
         if not 0.005 <= args.period_s <= 1.0:
             raise ConfigError(f"--period-s: expected a number in [0.005, 1.0], found "
                               f"{args.period_s}")
+        if args.period_s > cfg.timing.neighbour_stale_s:
+            raise ConfigError(f"--period-s: must be at most timing.neighbour_stale_s "
+                              f"({args.period_s} > {cfg.timing.neighbour_stale_s}); every "
+                              "neighbour state would be stale before the next tick")
         cfg = replace(cfg, timing=replace(cfg.timing, period_s=args.period_s))
     if args.inject_learner_delay_ms is not None:
         if not args.inject_learner_delay_ms >= 0:

@@ -413,6 +413,10 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         heartbeat_lost_s=t.get("heartbeat_lost_s", "float", 5.0, lo=1.0, hi=60.0),
     )
     t.done()
+    if timing.neighbour_stale_s < timing.period_s:
+        raise ConfigError(f"timing.neighbour_stale_s: must be at least timing.period_s "
+                          f"({timing.neighbour_stale_s} < {timing.period_s}); every neighbour "
+                          "state would be stale before the next tick")
 
     fs = top.section("failsafe")
     failsafe = FailsafeSettings(
@@ -500,6 +504,9 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         start_altitude_m=lm.get("start_altitude_m", "float", 2.0, lo=0.3, hi=1000.0),
     )
     lm.done()
+    if limits.min_altitude_m >= limits.max_altitude_m:
+        raise ConfigError(f"limits.min_altitude_m: must be below limits.max_altitude_m "
+                          f"({limits.min_altitude_m} >= {limits.max_altitude_m})")
 
     z = top.section("zenoh")
     zen = ZenohConfig(
@@ -621,12 +628,139 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     topology = TopologyConfig(kind=kind, preset=preset, phases=tuple(phases),
                               observer_gain=gain)
     top.done()
+    _check_paths_to_leader(agents, topology)
+    _check_formation_altitudes(agents, limits, profile)
+    _check_distinct_endpoints(agents)
     return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
                        leader_profile=profile, learner=learner, estimator=estimator,
                        limits=limits, zenoh=zen, mavlink=mav,
                        timing=timing, failsafe=failsafe, problem=problem, Q_diag=Q, R_diag=R,
                        Q_accel=Q_accel,
                        state_dir=state_dir, source=source)
+
+
+def _check_paths_to_leader(agents: list[AgentConfig], topology: TopologyConfig) -> None:
+    """Every follower must hear the leader, directly or through other followers (in a
+    switching topology: in the union of its graphs); otherwise its observer never learns the
+    leader's state and it hovers off formation forever."""
+    lead = next(a.id for a in agents if a.role == "leader")
+    talkers: dict[str, set[str]] = {a.id: set() for a in agents}
+    if topology.kind == "static":
+        for a in agents:
+            talkers[a.id].update(a.neighbours)
+    else:
+        for ph in topology.phases:
+            for li, ta in ph.edges:
+                talkers[li].add(ta)
+    reaches = {lead}  # who hears the leader: grow until nothing changes (N rounds at most)
+    for _ in agents:
+        grown = {a for a, ts in talkers.items() if ts & reaches} | reaches
+        if grown == reaches:
+            break
+        reaches = grown
+    for i, a in enumerate(agents):
+        if a.id in reaches:
+            continue
+        heard = ", ".join(sorted(talkers[a.id])) or "no one"
+        if topology.kind == "static":
+            raise ConfigError(f"agents[{i}].neighbours: {a.id!r} has no path to the leader "
+                              f"{lead!r} (it listens to {heard}, and none of them hears the "
+                              "leader); it would hover off formation forever")
+        raise ConfigError(f"topology.phases: {a.id!r} has no path to the leader {lead!r} in "
+                          f"any phase nor their union (it listens to {heard}); it would "
+                          "hover off formation forever")
+
+
+def _check_formation_altitudes(agents: list[AgentConfig], limits: Limits,
+                               profile: LeaderProfile) -> None:
+    """Every formation altitude (take-off: start + offset; in flight: the leader's profile
+    + offset) must lie inside ``[limits.min_altitude_m, limits.max_altitude_m]``: the
+    envelope would clip a point outside it, and the drone would never reach formation."""
+    lo, hi = limits.min_altitude_m, limits.max_altitude_m
+    for i, a in enumerate(agents):
+        for what, base in (("limits.start_altitude_m", limits.start_altitude_m),
+                           ("leader_profile.low_m", profile.low_m),
+                           ("leader_profile.high_m", profile.high_m)):
+            alt = base + a.offset_m
+            if lo <= alt <= hi:
+                continue
+            key = f"agents[{i}].offset_m" if a.role == "follower" else what
+            where = (f"{what} + agents[{i}].offset_m = {base:g} + {a.offset_m:g} = {alt:g} m"
+                     if a.role == "follower" else f"{what} = {alt:g} m (the leader)")
+            side = (("below the ground" if alt < 0 else "below limits.min_altitude_m")
+                    if alt < lo else "above limits.max_altitude_m")
+            raise ConfigError(f"{key}: the formation altitude {where} is {side} "
+                              f"({lo:g}..{hi:g} m)")
+
+
+_LOOPBACK = {"localhost": "127.0.0.1", "ip6-localhost": "::1"}
+_ANY_HOST = frozenset({"0.0.0.0", "::", ""})
+
+
+def _same_socket(a: tuple[str, str, str, str], b: tuple[str, str, str, str]) -> bool:
+    """(role, transport, host, port) of two endpoints: the same socket?  A wildcard bind
+    (0.0.0.0) takes its port on every address of the host."""
+    if a[:2] != b[:2] or a[3] != b[3]:
+        return False
+    return a[2] == b[2] or (a[0] == "bind" and (a[2] in _ANY_HOST or b[2] in _ANY_HOST))
+
+
+def _mavlink_socket(text: str) -> tuple[str, str, str, str] | None:
+    """The socket of a MAVLink connection string; None for serial devices (per host: a
+    fleet file gives every companion computer the same UART) and unparseable strings (the
+    agent reports those when it connects)."""
+    from swarm_service.mavlink.endpoints import EndpointKind, parse_endpoint
+
+    try:
+        e = parse_endpoint(text)
+    except ValueError:
+        return None
+    if not e.is_network:
+        return None
+    role = "bind" if e.kind in (EndpointKind.UDPIN, EndpointKind.TCPIN) else "connect"
+    transport = "tcp" if e.kind in (EndpointKind.TCP, EndpointKind.TCPIN) else "udp"
+    host = e.host.lower()
+    return role, transport, _LOOPBACK.get(host, host), str(e.port)
+
+
+def _zenoh_socket(text: str) -> tuple[str, str, str, str] | None:
+    """The socket of a zenoh listen endpoint ``proto/host:port[?…][#…]``; None when it has
+    no fixed port (``:0``) or cannot be read (the bus reports those)."""
+    proto, sep, rest = text.strip().partition("/")
+    host, colon, port = rest.split("#", 1)[0].split("?", 1)[0].rpartition(":")
+    if not sep or not colon or not port.isdigit() or int(port) == 0:
+        return None
+    host = host.lower().strip("[]")
+    return "bind", proto.lower(), _LOOPBACK.get(host, host), str(int(port))
+
+
+def _check_distinct_endpoints(agents: list[AgentConfig]) -> None:
+    """Two agents on one MAVLink endpoint fly one vehicle (or wait for a SYSID that never
+    comes); two on one zenoh listen endpoint cannot both bind it."""
+    seen: list[tuple[tuple[str, str, str, str], int, str]] = []
+    for i, a in enumerate(agents):
+        sock = _mavlink_socket(a.mavlink)
+        if sock is None:
+            continue
+        for other, j, text in seen:
+            if _same_socket(sock, other):
+                raise ConfigError(f"agents[{i}].mavlink: {a.mavlink!r} is the MAVLink endpoint "
+                                  f"of {agents[j].id!r} too (agents[{j}].mavlink = {text!r}); "
+                                  "each agent needs its own autopilot connection")
+        seen.append((sock, i, a.mavlink))
+    listening: list[tuple[tuple[str, str, str, str], int, str]] = []
+    for i, a in enumerate(agents):
+        mine = [(z, _zenoh_socket(z)) for z in a.zenoh_listen]
+        for text, sock in mine:
+            if sock is None:
+                continue
+            for other, j, other_text in listening:
+                if _same_socket(sock, other):
+                    raise ConfigError(
+                        f"agents[{i}].zenoh_listen: {text!r} is a listen endpoint of "
+                        f"{agents[j].id!r} too (agents[{j}].zenoh_listen: {other_text!r}); "
+                        "two agents cannot listen on one endpoint")
+        listening += [(sock, i, text) for text, sock in mine if sock is not None]
 
 
 def _check_zenoh(z: ZenohConfig) -> None:

@@ -72,7 +72,10 @@ def demo_config(n_drones: int, mock_base: int, zports: list[int], state_dir: Pat
         raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {n_drones}")
     ids = ["leader"] + [f"f{i}" for i in range(1, n_drones)]
     lines = ["# written by swarm demo", "version = 1", "", "[swarm]", 'name = "demo"',
-             f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}", "",
+             f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}",
+             # a neighbour's state is used for two periods at least (the default 0.5 s is
+             # shorter than that from --period-s 0.25 on)
+             f"neighbour_stale_s = {max(0.5, 2 * period_s)}", "",
              "[learner]", f'kind = "{learner}"', ""]
     for i, aid in enumerate(ids):
         off = 0.0 if i == 0 else FORMATION_OFFSETS_M[(i - 1) % len(FORMATION_OFFSETS_M)]

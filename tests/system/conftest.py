@@ -54,7 +54,7 @@ def write_config(path: Path, mock_base: int, zports: list[int], n_followers: int
                  extra: str = "", connect: dict[str, list[str]] | None = None) -> Path:
     """A swarm of a leader and ``n_followers`` on loopback; follower i connects to the Zenoh
     endpoints of every agent before it unless ``connect`` names its endpoints."""
-    offsets = [1.0, -1.0, 2.0, -2.0, 3.0, -3.0]
+    offsets = [1.0, -1.0, 2.0, 0.5, -0.5, 1.5]  # all >= 1 m above ground at take-off (2 m)
     lines = ["version = 1", "[swarm]", 'name = "t"', f'state_dir = "{path.parent / "state"}"',
              extra, ""]
     ids = ["leader"] + [f"f{i + 1}" for i in range(n_followers)]

@@ -100,3 +100,107 @@ def test_unknown_agent_id_lists_the_known_ones(tmp_path):
     c = parse_text(tmp_path, BASE)
     with pytest.raises(ConfigError, match="known: leader, f1"):
         c.agent("zz")
+
+
+# ------------------------------------------------------------------ #14.8: unflyable configs
+
+F2 = """
+[[agents]]
+id = "f2"
+role = "follower"
+mavlink = "tcp:127.0.0.1:5780"
+sysid = 3
+offset_m = -1.0
+neighbours = ["f1"]
+"""
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    (BASE.replace("[swarm]", "[timing]\nperiod_s = 0.1\nneighbour_stale_s = 0.05\n[swarm]"),
+     "timing.neighbour_stale_s: must be at least timing.period_s (0.05 < 0.1)"),
+    (BASE + F2.replace('neighbours = ["f1"]', 'neighbours = ["f3"]') + F2.replace(
+        'id = "f2"', 'id = "f3"').replace("sysid = 3", "sysid = 4").replace(
+        "5780", "5790").replace('neighbours = ["f1"]', 'neighbours = ["f2"]'),
+     "agents[2].neighbours: 'f2' has no path to the leader 'leader' (it listens to f3"),
+    (BASE + F2.replace('neighbours = ["f1"]\n', ""),
+     "agents[2].neighbours: 'f2' has no path to the leader 'leader' (it listens to no one"),
+    (BASE + F2.replace('neighbours = ["f1"]\n', "") + """
+[topology]
+kind = "switching"
+[[topology.phases]]
+dwell_s = 0.5
+edges = [["f1", "leader"]]
+""", "topology.phases: 'f2' has no path to the leader 'leader' in any phase"),
+    (BASE.replace("tcp:127.0.0.1:5770", "tcp:localhost:5760"),
+     "agents[1].mavlink: 'tcp:localhost:5760' is the MAVLink endpoint of 'leader' too "
+     "(agents[0].mavlink = 'tcp:127.0.0.1:5760')"),
+    (BASE.replace("tcp:127.0.0.1:5770", "TCP:127.0.0.1:5760"), "agents[1].mavlink:"),
+    (BASE.replace("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550").replace(
+        "tcp:127.0.0.1:5770", "udp:127.0.0.1:14550"), "agents[1].mavlink:"),
+    (BASE.replace('sysid = 1\n', 'sysid = 1\nzenoh_listen = ["tcp/127.0.0.1:7450"]\n').replace(
+        'sysid = 2\n', 'sysid = 2\nzenoh_listen = ["tcp/localhost:7450"]\n'),
+     "agents[1].zenoh_listen: 'tcp/localhost:7450' is a listen endpoint of 'leader' too"),
+    (BASE.replace('sysid = 1\n', 'sysid = 1\nzenoh_listen = ["tcp/0.0.0.0:7450"]\n').replace(
+        'sysid = 2\n', 'sysid = 2\nzenoh_listen = ["udp/127.0.0.1:7451", '
+        '"tcp/127.0.0.1:7450"]\n'), "agents[1].zenoh_listen: 'tcp/127.0.0.1:7450'"),
+    (BASE + F2.replace("offset_m = -1.0", "offset_m = -2.0"),
+     "agents[2].offset_m: the formation altitude limits.start_altitude_m + agents[2].offset_m "
+     "= 2 + -2 = 0 m is below limits.min_altitude_m (0.5..30 m)"),
+    (BASE + F2.replace("offset_m = -1.0", "offset_m = -2.5"),
+     "agents[2].offset_m: the formation altitude limits.start_altitude_m + agents[2].offset_m "
+     "= 2 + -2.5 = -0.5 m is below the ground"),
+    (BASE.replace("[swarm]", "[limits]\nmax_altitude_m = 3.5\n[swarm]"),
+     "agents[1].offset_m: the formation altitude leader_profile.high_m + agents[1].offset_m "
+     "= 3 + 1 = 4 m is above limits.max_altitude_m"),
+    (BASE.replace("[swarm]", "[limits]\nmin_altitude_m = 5.0\nmax_altitude_m = 5.0\n[swarm]"),
+     "limits.min_altitude_m: must be below limits.max_altitude_m (5.0 >= 5.0)"),
+    (BASE.replace("[swarm]", "[limits]\nmin_altitude_m = 8.0\nmax_altitude_m = 6.0\n[swarm]"),
+     "limits.min_altitude_m: must be below limits.max_altitude_m (8.0 >= 6.0)"),
+])  # fmt: skip
+def test_an_unflyable_config_is_a_one_line_error_naming_its_keys(tmp_path, text, message):
+    with pytest.raises(ConfigError) as e:
+        parse_text(tmp_path, text)
+    assert message in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_what_can_share_an_endpoint_still_parses(tmp_path):
+    """Serial devices are per host (the fleet file gives every companion computer the same
+    UART); ``:0`` zenoh ports are picked by the system; a follower may reach the leader
+    through another follower; distinct ports on one host are distinct."""
+    text = (BASE.replace("tcp:127.0.0.1:5760", "/dev/ttyAMA0,921600")
+            .replace("tcp:127.0.0.1:5770", "/dev/ttyAMA0,921600")
+            .replace('sysid = 1\n', 'sysid = 1\nzenoh_listen = ["tcp/127.0.0.1:0"]\n')
+            .replace('sysid = 2\n', 'sysid = 2\nzenoh_listen = ["tcp/127.0.0.1:0"]\n'))
+    c = parse_text(tmp_path, text + F2.replace("tcp:127.0.0.1:5780", "udpin:0.0.0.0:14550"))
+    assert [a.id for a in c.agents] == ["leader", "f1", "f2"]
+    same = BASE.replace("[swarm]", "[timing]\nperiod_s = 0.5\nneighbour_stale_s = 0.5\n[swarm]")
+    assert parse_text(tmp_path, same).timing.neighbour_stale_s == 0.5
+
+
+def test_every_example_config_is_flyable():
+    root = EXAMPLE.parent
+    for name in ("swarm.toml", "swarm-fleet.toml"):
+        c = config.load(root / name)
+        assert c.leader.id == "leader"
+
+
+@pytest.mark.parametrize("drones", [2, 3, 4, 7, 12, 40])
+@pytest.mark.parametrize("period_s", [0.005, 0.05, 0.25, 0.5, 1.0])
+def test_every_demo_config_is_flyable(tmp_path, drones, period_s):
+    """``swarm demo`` allows any --drones >= 2 and --period-s in [0.005, 1.0]."""
+    from swarm_service.ops.demo import demo_config
+
+    p = tmp_path / "s.toml"
+    p.write_text(demo_config(drones, 20000, list(range(31001, 31001 + drones)), tmp_path,
+                             "rls", period_s))
+    c = config.load(p)
+    assert len(c.agents) == drones and c.timing.neighbour_stale_s >= 2 * period_s - 1e-12
+
+
+def test_a_period_override_longer_than_the_neighbour_staleness_is_refused(capsys):
+    from swarm_service import cli
+
+    rc = cli.main(["agent", "--config", str(EXAMPLE), "--id", "f1", "--period-s", "0.8"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--period-s: must be at most timing.neighbour_stale_s (0.8 > 0.5)" in err
