@@ -7,7 +7,7 @@ import errno
 import os
 import shutil
 import subprocess
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -53,22 +53,49 @@ class SmallDisk:
                        check=True, capture_output=True, timeout=30)
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path) -> Iterator[SmallDisk]:
-    """A 256 KiB tmpfs under ``tmp_path`` (skips cleanly without root or ``mount``); always
-    unmounted afterwards (lazily if something still holds it)."""
+def _mount(d: Path, size_kib: int) -> None:
     if os.geteuid() != 0 or shutil.which("mount") is None:
         pytest.skip("mounting a small tmpfs needs root and mount(8)")
-    d = tmp_path / "disk"
-    d.mkdir()
-    size_kib = 256
+    d.mkdir(parents=True)
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k,mode=0755", "tmpfs",
                         str(d)], capture_output=True, timeout=30)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
+
+
+def _unmount(d: Path) -> None:
+    if subprocess.run(["umount", str(d)], capture_output=True, timeout=30).returncode:
+        with contextlib.suppress(subprocess.SubprocessError):
+            subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[SmallDisk]:
+    """A 256 KiB tmpfs under ``tmp_path`` (skips cleanly without root or ``mount``); always
+    unmounted afterwards (lazily if something still holds it)."""
+    d = tmp_path / "disk"
+    _mount(d, 256)
     try:
-        yield SmallDisk(d, size_kib)
+        yield SmallDisk(d, 256)
     finally:
-        if subprocess.run(["umount", str(d)], capture_output=True, timeout=30).returncode:
-            with contextlib.suppress(subprocess.SubprocessError):
-                subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=30)
+        _unmount(d)
+
+
+@pytest.fixture
+def disk_of(tmp_path: Path) -> Iterator[Callable[[int], SmallDisk]]:
+    """``disk_of(size_kib)`` mounts a tmpfs of that size under ``tmp_path`` (skips cleanly
+    without root or ``mount``); every one is unmounted afterwards.  Request it *before*
+    fixtures that start processes writing to it, so that those stop first."""
+    mounted: list[Path] = []
+
+    def make(size_kib: int) -> SmallDisk:
+        d = tmp_path / f"disk{len(mounted)}"
+        _mount(d, size_kib)
+        mounted.append(d)
+        return SmallDisk(d, size_kib)
+
+    try:
+        yield make
+    finally:
+        for d in mounted:
+            _unmount(d)
