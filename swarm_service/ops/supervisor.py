@@ -165,9 +165,10 @@ class Supervisor:
                 return
             except OSError:
                 data = b""
-            if b"READY=1" in data:
+            if b"READY=1" in data and not c.reached_flight:
                 c.reached_flight = True
                 c.failed_runs = 0
+                self.report(f"{c.name} is flying (its control loop runs)")
             if not data:  # EOF: the agent closed it (after READY) or exited
                 self._close_ready(c)
 

@@ -56,6 +56,7 @@ def test_launch_restarts_a_killed_agent_which_resumes_its_stored_gain(tmp_path):
 
         wait_for(accepted, 150, "f1's first accepted gain update")
         assert any("log " in ln and "f1.jsonl" in ln for ln in lines)  # says where logs are
+        assert any("f1 is flying" in ln for ln in lines)  # READY=1 through SWARM_READY_FD
         pid = int(next(re.search(r"started f1 \(pid (\d+)\)", ln).group(1)
                        for ln in lines if "started f1 (pid" in ln))
         os.kill(pid, signal.SIGKILL)

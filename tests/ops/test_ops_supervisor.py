@@ -191,12 +191,15 @@ def test_an_agent_that_reached_flight_before_each_exit_is_restarted_and_not_give
                         "import os, sys\n"
                         "os.write(int(os.environ['SWARM_READY_FD']), b'READY=1\\n')\n"
                         "sys.exit(1)\n"]
-    with Supervisor(backoff_s=(0.05, 0.1), crash_loop=(100, 0.001), failed_runs=2) as sup:
+    messages: list[str] = []
+    with Supervisor(report=messages.append, backoff_s=(0.05, 0.1), crash_loop=(100, 0.001),
+                    failed_runs=2) as sup:
         c = sup.add("f1", flies_then_fails, tmp_path / "f1.log")
         sup.start_all(settle_s=0.0)
         poll_until(sup, lambda: c.gave_up or c.restarts >= 4)
         assert not c.gave_up and c.restarts >= 4 and c.failed_runs == 0
         assert c.reached_flight
+    assert sum("f1 is flying" in m for m in messages) >= 4  # once per run
 
 
 def test_a_child_whose_log_cannot_be_opened_still_starts_and_says_so(tmp_path):
