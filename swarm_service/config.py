@@ -728,7 +728,9 @@ def _zenoh_socket(text: str) -> tuple[str, str, str, str] | None:
     no fixed port (``:0``) or cannot be read (the bus reports those)."""
     proto, sep, rest = text.strip().partition("/")
     host, colon, port = rest.split("#", 1)[0].split("?", 1)[0].rpartition(":")
-    if not sep or not colon or not port.isdigit() or int(port) == 0:
+    if not sep or not colon or not (port.isascii() and port.isdigit() and len(port) <= 5):
+        return None  # (str.isdigit alone takes '²'; int() refuses 4300+ digits)
+    if int(port) == 0:
         return None
     host = host.lower().strip("[]")
     return "bind", proto.lower(), _LOOPBACK.get(host, host), str(int(port))

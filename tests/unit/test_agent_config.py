@@ -204,3 +204,14 @@ def test_a_period_override_longer_than_the_neighbour_staleness_is_refused(capsys
     rc = cli.main(["agent", "--config", str(EXAMPLE), "--id", "f1", "--period-s", "0.8"])
     err = capsys.readouterr().err
     assert rc == 2 and "--period-s: must be at most timing.neighbour_stale_s (0.8 > 0.5)" in err
+
+
+@pytest.mark.parametrize("listen", ["tcp/127.0.0.1:\u00b2", "tcp/127.0.0.1:" + "9" * 5000,
+                                    "no-slash", "tcp/[::1", "tcp/:", "/x:1"])
+def test_odd_listen_endpoints_never_crash_the_duplicate_check(tmp_path, listen):
+    text = BASE.replace('sysid = 1\n', f'sysid = 1\nzenoh_listen = ["{listen}"]\n').replace(
+        'sysid = 2\n', f'sysid = 2\nzenoh_listen = ["{listen}"]\n')
+    try:  # a clear duplicate error, or left for the bus to report: never another exception
+        parse_text(tmp_path, text)
+    except ConfigError as e:
+        assert "agents[1].zenoh_listen:" in str(e)
