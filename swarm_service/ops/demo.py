@@ -11,6 +11,7 @@ supervisor until SIGINT/SIGTERM, then has every drone land.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 import signal
@@ -18,6 +19,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -70,7 +72,10 @@ def demo_config(n_drones: int, mock_base: int, zports: list[int], state_dir: Pat
         raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {n_drones}")
     ids = ["leader"] + [f"f{i}" for i in range(1, n_drones)]
     lines = ["# written by swarm demo", "version = 1", "", "[swarm]", 'name = "demo"',
-             f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}", "",
+             f'state_dir = "{state_dir}"', "", "[timing]", f"period_s = {period_s}",
+             # a neighbour's state is used for two periods at least (the default 0.5 s is
+             # shorter than that from --period-s 0.25 on)
+             f"neighbour_stale_s = {max(0.5, 2 * period_s)}", "",
              "[learner]", f'kind = "{learner}"', ""]
     for i, aid in enumerate(ids):
         off = 0.0 if i == 0 else FORMATION_OFFSETS_M[(i - 1) % len(FORMATION_OFFSETS_M)]
@@ -128,7 +133,22 @@ class LiveView:
 
 
 def _progress(msg: str) -> None:
-    print(f"swarm: {msg}", file=sys.stderr, flush=True)
+    # stderr redirected to a file on a full disk must not stop the supervisor: the drones
+    # are flying under it
+    with contextlib.suppress(OSError):
+        print(f"swarm: {msg}", file=sys.stderr, flush=True)
+
+
+def write_events(run_dir: Path, report: Callable[[str], None] = _progress) -> bool:
+    """``events.jsonl`` of a finished run; a full or read-only disk is reported, not raised
+    (the agents' own run logs stay where they are).  True if it was written."""
+    try:
+        merge_events(run_dir)
+    except OSError as e:
+        report(f"events.jsonl not written in {run_dir} ({e.strerror}); the agents' run logs "
+               f"are in {run_dir / 'agents'}")
+        return False
+    return True
 
 
 def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
@@ -277,8 +297,12 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
         raise ConfigError("--mock-param needs --with-mock")
     check_mock_params(mock_params, len(cfg.agents))
     run_dir = (run_dir or Path("runs") / time.strftime(f"{cfg.name}-%Y%m%d-%H%M%S")).resolve()
-    (run_dir / "agents").mkdir(parents=True, exist_ok=True)
-    (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    try:  # nothing flies yet: a run folder that cannot be written is an error now
+        (run_dir / "agents").mkdir(parents=True, exist_ok=True)
+        (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    except OSError as e:
+        raise ConfigError(f"--run-dir {run_dir}: cannot write the run folder "
+                          f"({e.strerror})") from None
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -322,6 +346,6 @@ def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    merge_events(run_dir)
-    _progress(f"run records in {run_dir} (swarm report {run_dir})")
+    if write_events(run_dir):
+        _progress(f"run records in {run_dir} (swarm report {run_dir})")
     return 0
