@@ -12,14 +12,37 @@ Receive rules (applied by :class:`Inbox`, shared by both, pure apart from its lo
    (``own_id``: a second process runs under our name), and for state/telemetry/gain must equal
    the key's agent segment (``sender_mismatch``: one agent publishing another's state, or a
    replay of another agent's payload on its key);
-4. sequence numbers are strictly increasing per (sender, kind): equal is ``duplicate``, lower is
-   ``out_of_order`` (a replay or a reordering).  **Restart rule**: a lower number is accepted
-   as a sender restart only (a) for the first sample of each kind after the sender's liveliness
-   token was (re-)declared, or (b) if ``restart_silence_s`` is set and nothing of that kind was
-   accepted from the sender for at least that long on the receive clock.  Besides, publishers
-   start each kind's sequence at their wall clock in microseconds, so a restarted sender's
-   numbers normally continue upwards and need no reset at all; the rules above cover a clock
-   stepped backwards.
+4. sequence numbers increase per (sender, kind).  A number above the high-water mark is
+   accepted and becomes the mark; equal to it is ``duplicate``; below it is ``out_of_order``
+   (a replay or a reordering), with two exceptions:
+
+   * **Restart rule**: a lower number is accepted as a sender restart (a) for the first sample
+     of each kind after the sender's liveliness token was (re-)declared, or (b) if
+     ``restart_silence_s`` is set and nothing of that kind was accepted from the sender for at
+     least that long on the receive clock.  Publishers start each kind's sequence at their wall
+     clock in microseconds, so a restarted sender's numbers normally continue upwards and need
+     no reset at all; (a) and (b) cover a clock stepped backwards (``sequence_resets``).
+   * **Takeover rule** (a forged number cannot lock a sender out).  The envelope is not
+     signed, so without the router's ACL anyone on the network can publish one sample under
+     a member's name with seq = 2^64-1; a plain high-water mark would then refuse that
+     member for ever (for the leader: LEADER_HOLD after 3.5 s, LEADER_LAND after 10.5 s).
+     So a lower number that is *fresh* -- never accepted, and above the oldest of the last
+     :data:`SEQ_HISTORY` accepted numbers (older ones stay ``out_of_order`` for good, which
+     keeps replays out) -- is filed in a *challenger* stream (each number at most
+     :data:`STREAM_GAP` above the stream's last).  A challenger that has gathered
+     :data:`TAKEOVER_SAMPLES` samples, and more than twice as many as the slot accepted since
+     the challenger began, takes over: its newest sample is accepted and becomes the
+     high-water mark, and everything below it is stale (``sequence_takeovers``).  A burst of
+     forged samples, whatever their numbers, thus holds back ``TAKEOVER_SAMPLES - 1`` of the
+     sender's samples (0.1 s of states at 20 Hz, 0.4 s of 5 Hz telemetry: within one lease;
+     each forged sample accepted while a challenger gathers asks two more of it), and each
+     forged number above the mark is accepted once: what it *says* is for the agent
+     to judge (:mod:`swarm_service.agent.plausibility`).  A sender whose numbers jump ahead
+     (restart, lost samples) is accepted at once, as before; a reordered sample is still
+     ``out_of_order`` (one sample is no stream).  What this cannot do: tell the sender from a
+     forger who keeps publishing at more than half the sender's rate, or stop a stream of
+     fresh numbers injected while the real sender is silent -- only the router's ACL can
+     (``deploy/zenoh/*-acl.json5``, ``*-mtls.json5``).
 
 Accepted state samples go to a latest-value table (one entry per sender, no backlog) stamped
 with the receive time on the injected monotonic clock; :meth:`AgentBus.latest` is a lock-free
@@ -61,6 +84,15 @@ if TYPE_CHECKING:
     import zenoh
 
 Clock = Callable[[], float]
+
+SEQ_HISTORY = 64
+"""Accepted sequence numbers remembered per (sender, kind); below the oldest is stale."""
+STREAM_GAP = 64
+"""Largest step between consecutive samples of one challenger stream (lost samples)."""
+TAKEOVER_SAMPLES = 3
+"""Samples a challenger stream needs (and > 2x the accepted ones meanwhile) to take over."""
+MAX_CHALLENGERS = 4
+"""Challenger streams tracked per (sender, kind); the least recently extended is evicted."""
 
 
 class DropReason(StrEnum):
@@ -118,18 +150,86 @@ class BusCounters:
     leaves: int
     sequence_resets: int
     """Lower sequence numbers accepted under the restart rule."""
+    sequence_takeovers: int = 0
+    """Lower-numbered streams that took over under the takeover rule (a stray or forged high
+    number was out-voted by the sender's own stream)."""
 
     def as_dict(self) -> dict[str, int]:
         """Flat ``{"accepted.state": n, "dropped.malformed": n, ...}`` (for Prometheus)."""
         out = {f"accepted.{k}": v for k, v in self.accepted.items()}
         out.update({f"dropped.{k}": v for k, v in self.dropped.items()})
         out.update({f"published.{k}": v for k, v in self.published.items()})
-        out.update(joins=self.joins, leaves=self.leaves, sequence_resets=self.sequence_resets)
+        out.update(joins=self.joins, leaves=self.leaves, sequence_resets=self.sequence_resets,
+                   sequence_takeovers=self.sequence_takeovers)
         return out
 
     @property
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
+
+
+class _Challenger:
+    """A run of fresh sequence numbers below the high-water mark (see the takeover rule)."""
+
+    __slots__ = ("last", "n", "since")
+
+    def __init__(self, seq: int, since: int) -> None:
+        self.last = seq
+        self.n = 0
+        self.since = since
+        """The slot's accepted count when this stream began."""
+
+
+class _SeqTrack:
+    """Sequence state of one (sender, kind): pure, driven by :meth:`Inbox._on_sample`."""
+
+    __slots__ = ("accepted", "at", "challengers", "floor", "recent")
+
+    def __init__(self, seq: int, now: float) -> None:
+        self.recent: deque[int] = deque((seq,), maxlen=SEQ_HISTORY)
+        """The last accepted numbers, increasing; ``recent[-1]`` is the high-water mark."""
+        self.floor = -1
+        """Numbers ``<= floor`` are stale (forgotten, or below a reset/takeover point)."""
+        self.at = now
+        """Receive time of the last accepted sample [s]."""
+        self.accepted = 1
+        self.challengers: list[_Challenger] = []
+
+    @property
+    def high(self) -> int:
+        return self.recent[-1]
+
+    def advance(self, seq: int, now: float) -> None:
+        """Accept ``seq`` above the high-water mark."""
+        if len(self.recent) == SEQ_HISTORY:
+            self.floor = self.recent[0]  # about to be forgotten: stale from now on
+        self.recent.append(seq)
+        self.at = now
+        self.accepted += 1
+
+    def restart_at(self, seq: int, now: float) -> None:
+        """Accept ``seq`` below the mark as the start of the stream from now on."""
+        self.recent = deque((seq,), maxlen=SEQ_HISTORY)
+        self.floor = seq - 1
+        self.at = now
+        self.accepted += 1
+        self.challengers.clear()
+
+    def challenge(self, seq: int) -> bool:
+        """File a fresh number below the mark; True when its stream takes over."""
+        # the stream this number continues: the closest predecessor (the longest on a tie)
+        fits = [c for c in self.challengers if c.last < seq <= c.last + STREAM_GAP]
+        ch = max(fits, key=lambda c: (c.last, c.n)) if fits else None
+        if ch is None:
+            if len(self.challengers) >= MAX_CHALLENGERS:
+                self.challengers.pop(0)
+            ch = _Challenger(seq, self.accepted)
+        else:
+            self.challengers.remove(ch)
+        self.challengers.append(ch)  # most recently extended last
+        ch.last = seq
+        ch.n += 1
+        return ch.n >= TAKEOVER_SAMPLES and ch.n > 2 * (self.accepted - ch.since)
 
 
 class Inbox:
@@ -158,7 +258,7 @@ class Inbox:
         # Re-entrant: wait_for() predicates run under this lock and may read counters().
         self._lock = threading.RLock()
         self.changed = threading.Condition(self._lock)
-        self._last_seq: dict[tuple[str, Kind], tuple[int, float]] = {}
+        self._seq: dict[tuple[str, Kind], _SeqTrack] = {}
         self._armed: set[tuple[str, Kind]] = set()
         self._latest: dict[tuple[str, Kind], tuple[Message[Body], float]] = {}
         self._alive: frozenset[str] = frozenset()
@@ -168,6 +268,7 @@ class Inbox:
         self._joins = 0
         self._leaves = 0
         self._resets = 0
+        self._takeovers = 0
 
     # ----------------------------------------------------------------- receive (zenoh threads)
 
@@ -219,26 +320,42 @@ class Inbox:
         now = self._clock()
         with self._lock:
             slot = (sender, kind)
-            last = self._last_seq.get(slot)
-            if last is not None and msg.seq <= last[0]:
-                silent = (
-                    self._restart_silence_s is not None and now - last[1] >= self._restart_silence_s
-                )
-                if slot in self._armed or silent:
-                    self._resets += 1
-                else:
-                    self.drop(
-                        DropReason.DUPLICATE if msg.seq == last[0] else DropReason.OUT_OF_ORDER
-                    )
-                    return None
-            self._armed.discard(slot)
-            self._last_seq[slot] = (msg.seq, now)
+            reason = self._sequence(slot, msg.seq, now)
+            if reason is not None:
+                self.drop(reason)
+                return None
             if kind is Kind.STATE or kind is Kind.TELEMETRY:
                 # One dict store: readers see the old or the new tuple, never a mix.
                 self._latest[slot] = (msg, now)
             self._accepted[_KIND_NAME[kind]] += 1
             self.changed.notify_all()
         return msg
+
+    def _sequence(self, slot: tuple[str, Kind], seq: int, now: float) -> DropReason | None:
+        """Apply rule 4 (module docstring) to ``seq``; ``None``: accepted.  Under the lock."""
+        track = self._seq.get(slot)
+        armed = slot in self._armed
+        self._armed.discard(slot)
+        if track is None:
+            self._seq[slot] = _SeqTrack(seq, now)
+            return None
+        if seq > track.high:
+            track.advance(seq, now)
+            return None
+        silent = self._restart_silence_s is not None and now - track.at >= self._restart_silence_s
+        if armed or silent:
+            track.restart_at(seq, now)
+            self._resets += 1
+            return None
+        if seq == track.high:
+            return DropReason.DUPLICATE
+        if seq <= track.floor or seq in track.recent:
+            return DropReason.OUT_OF_ORDER  # a replay, or older than anything remembered
+        if track.challenge(seq):
+            track.restart_at(seq, now)
+            self._takeovers += 1
+            return None
+        return DropReason.OUT_OF_ORDER
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """Track a liveliness token PUT (``alive``) or DELETE."""
@@ -302,6 +419,7 @@ class Inbox:
                 joins=self._joins,
                 leaves=self._leaves,
                 sequence_resets=self._resets,
+                sequence_takeovers=self._takeovers,
             )
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:

@@ -166,3 +166,65 @@ def test_every_drop_reason_starts_at_zero_in_the_snapshot() -> None:
     assert set(c.dropped) == {r.value for r in DropReason}
     assert c.as_dict()["published.state"] == 3
     assert c.dropped_total == 0
+
+
+# ------------------------------------------------------------------ takeover rule (issue #14)
+
+TOP = 2**64 - 1
+
+
+def _stream(inbox: Inbox, agent: str, seqs: range | list[int]) -> list[bool]:
+    return [_put(inbox, agent, s) for s in seqs]
+
+
+def test_a_forged_top_sequence_number_costs_the_sender_two_samples_not_its_place() -> None:
+    inbox = _inbox(Clock())
+    assert all(_stream(inbox, "lead", range(1000, 1010)))
+    assert _put(inbox, "lead", TOP, z=40.0)  # a forger under lead's name: above the mark
+    assert inbox.latest("lead", Kind.STATE)[0].seq == TOP  # type: ignore[index]
+    # the genuine stream goes on: two samples held back, the third takes over
+    assert _stream(inbox, "lead", range(1010, 1014)) == [False, False, True, True]
+    assert inbox.latest("lead", Kind.STATE)[0].seq == 1013  # type: ignore[index]
+    c = inbox.counters({})
+    assert (c.sequence_takeovers, c.sequence_resets) == (1, 0)
+    assert _dropped(inbox) == {"out_of_order": 2}
+
+
+def test_a_few_crafted_numbers_of_any_size_cost_the_sender_a_few_samples() -> None:
+    inbox = _inbox(Clock())
+    assert all(_stream(inbox, "lead", range(5000, 5020)))
+    for forged in (TOP, 2**63, 5020 + 10**6, 5022, TOP - 1, 2**64 - 2):
+        _put(inbox, "lead", forged)
+    # two samples held back, then the sender's own stream takes over (20 Hz: 0.15 s)
+    assert _stream(inbox, "lead", range(5020, 5030)) == [False, False] + [True] * 8
+    assert inbox.latest("lead", Kind.STATE)[0].seq == 5029  # type: ignore[index]
+
+
+def test_replays_of_a_senders_own_samples_stay_rejected_and_never_take_over() -> None:
+    inbox = _inbox(Clock())
+    assert all(_stream(inbox, "lead", range(1, 101)))  # 100 accepted: 1..36 forgotten
+    before = inbox.counters({}).accepted["state"]
+    assert not any(_stream(inbox, "lead", range(10, 40)))  # an old recording, replayed
+    assert not any(_stream(inbox, "lead", range(80, 100)))  # a recent one
+    assert not _put(inbox, "lead", 100)
+    c = inbox.counters({})
+    assert c.accepted["state"] == before and c.sequence_takeovers == 0
+    assert _dropped(inbox) == {"out_of_order": 50, "duplicate": 1}
+    assert inbox.latest("lead", Kind.STATE)[0].seq == 100  # type: ignore[index]
+
+
+def test_a_reordered_sample_is_still_out_of_order() -> None:
+    inbox = _inbox(Clock())
+    assert _stream(inbox, "lead", [10, 12, 11, 13]) == [True, True, False, True]
+    assert inbox.counters({}).sequence_takeovers == 0
+
+
+def test_two_processes_under_one_name_do_not_take_turns() -> None:
+    """A second process under lead's name (started later: higher numbers) at the same rate:
+    the lower stream never out-numbers the higher one, so nothing flaps."""
+    inbox = _inbox(Clock())
+    got = []
+    for i in range(50):
+        got.append((_put(inbox, "lead", 10**6 + i), _put(inbox, "lead", 2 * 10**6 + i)))
+    assert got[0] == (True, True) and all(g == (False, True) for g in got[1:])
+    assert inbox.counters({}).sequence_takeovers == 0
