@@ -255,6 +255,14 @@ class FailsafeSettings:
     clear_s: float = 1.0
     max_jump_m: float = 5.0
     max_speed_mps: float = 10.0
+    envelope_margin_m: float = 2.0
+    """A neighbour's altitude and leader estimate beyond ``limits`` ± this are implausible."""
+    quarantine_after: int = 5
+    """Implausible states within ``quarantine_window_s`` that quarantine a neighbour."""
+    quarantine_window_s: float = 2.0
+    quarantine_s: float = 5.0
+    """How long a quarantined neighbour is ignored (keep it below leader_land_s -
+    leader_lost_s, so that a wrongly quarantined leader costs a hold, not a landing)."""
 
 
 @dataclass(frozen=True)
@@ -421,6 +429,10 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         clear_s=fs.get("clear_s", "float", 1.0, lo=0.0, hi=600.0),
         max_jump_m=fs.get("max_jump_m", "float", 5.0, lo=0.01, hi=1e4, lo_open=True),
         max_speed_mps=fs.get("max_speed_mps", "float", 10.0, lo=0.01, hi=1e3, lo_open=True),
+        envelope_margin_m=fs.get("envelope_margin_m", "float", 2.0, lo=0.0, hi=1e4),
+        quarantine_after=fs.get("quarantine_after", "int", 5, lo=1, hi=10_000),
+        quarantine_window_s=fs.get("quarantine_window_s", "float", 2.0, lo=0.01, hi=3600.0),
+        quarantine_s=fs.get("quarantine_s", "float", 5.0, lo=0.01, hi=3600.0),
     )
     fs.done()
     if failsafe.leader_land_s <= failsafe.leader_lost_s:

@@ -17,11 +17,13 @@ States, highest priority first::
     NOMINAL
 
 The leader timers arm at the first leader information: a follower that is airborne before
-the leader's first state does not count that wait as "leader lost".  Implausible leader
-states (a jump beyond ``max_jump_m`` or a climb rate beyond ``max_speed_mps``, like ArduPilot
-Follow's FOLL_DIST_MAX) are ignored and counted by :func:`plausible`; the agent also ignores
-neighbours whose state is stale or whose liveliness token is gone (they leave the observer's
-weights), so losing the last path to the leader is leader loss.
+the leader's first state does not count that wait as "leader lost".  Implausible states
+of the leader or of any neighbour (outside the envelope, a jump beyond ``max_jump_m`` +
+``max_speed_mps``·dt like ArduPilot Follow's FOLL_DIST_MAX, a leader whose ``zeta`` is not its
+own altitude, a faked hop count) are ignored and counted by
+:mod:`swarm_service.agent.plausibility`, and a neighbour that keeps lying is quarantined; the
+agent also ignores neighbours whose state is stale or whose liveliness token is gone (they
+leave the observer's weights), so losing the last path to the leader is leader loss.
 """
 
 from __future__ import annotations
@@ -140,15 +142,3 @@ class Failsafe:
             self.mode = new
         return new
 
-
-def plausible(prev_alt_m: float | None, prev_t: float | None, alt_m: float, vz_mps: float,
-              t: float, cfg: FailsafeConfig) -> bool:
-    """Whether a leader state is believable after the previous accepted one."""
-    if not (math.isfinite(alt_m) and math.isfinite(vz_mps)):
-        return False
-    if abs(vz_mps) > cfg.max_speed_mps:
-        return False
-    if prev_alt_m is None or prev_t is None:
-        return True
-    dt = max(t - prev_t, 1e-3)
-    return abs(alt_m - prev_alt_m) <= cfg.max_jump_m + cfg.max_speed_mps * dt

@@ -34,10 +34,11 @@ from swarm_service.agent.controller import (
     LeaderController,
     VerticalState,
 )
-from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView, plausible
+from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
+from swarm_service.agent.plausibility import NeighbourFilter, PlausibilityLimits
 from swarm_service.agent.runlog import RunLog
 from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_sources
 from swarm_service.control.estimator import VerticalKalman
@@ -216,9 +217,12 @@ class Agent:
         self._last_reopen_s = -math.inf
         self._heartbeat_asked_s = -math.inf
         self.link_recoveries = 0
-        self.implausible_leader_states = 0
-        self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
-        self._leader_rejected_seq: int | None = None
+        lim = cfg.limits
+        self.neighbour_filter = NeighbourFilter(cfg.leader.id, self.pr.q, PlausibilityLimits(
+            lim.min_altitude_m, lim.max_altitude_m, fs.max_speed_mps, fs.max_jump_m,
+            envelope_margin_m=fs.envelope_margin_m, quarantine_after=fs.quarantine_after,
+            quarantine_window_s=fs.quarantine_window_s, quarantine_s=fs.quarantine_s))
+        """Plausibility of every neighbour's state (leader's, followers' relayed estimates)."""
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -543,6 +547,9 @@ class Agent:
         ages: dict[str, float] = {}
         hops: int | None = None
         max_hops = len(cfg.agents) - 1  # no simple path is longer: beyond it, a stale loop
+        now = self.clock()
+        fz = self.follower.zeta if self.follower is not None else None
+        own = float(fz[0]) if fz is not None else None  # the leader altitude we fly on
         for nb in nbs:
             if nb in self._gone:
                 continue  # its liveliness token was seen and is gone: out of the weights
@@ -554,22 +561,18 @@ class Agent:
             if age > cfg.timing.neighbour_stale_s:
                 continue
             st = msg.body
-            if len(st.zeta) != self.pr.q:
+            # every field we use, judged once per sample; a liar is quarantined (no weight)
+            if not self.neighbour_filter.accept(nb, msg.seq, st, now - age, now, own):
                 continue
-            if nb == cfg.leader.id:
-                prev = self._leader_prev
-                now_rx = self.clock() - age
-                if not plausible(prev[0] if prev else None, prev[1] if prev else None,
-                                 st.altitude_m, st.vz_mps, now_rx, self.failsafe.cfg):
-                    if msg.seq != self._leader_rejected_seq:  # count each sample once
-                        self._leader_rejected_seq = msg.seq
-                        self.implausible_leader_states += 1
-                    continue
-                self._leader_prev = (st.altitude_m, now_rx)
             out.append((cfg.topology.observer_gain, np.array(st.zeta)))
             if st.hops_to_leader is not None and st.hops_to_leader + 1 <= max_hops:
                 h = st.hops_to_leader + 1
                 hops = h if hops is None else min(hops, h)
+        for q in self.neighbour_filter.take_events():
+            self.log.write("neighbour_quarantined", sender=q.sender, for_s=q.until_s - q.at_s,
+                           reasons=q.reasons)
+            self.progress(f"{self.me.id}: {q.sender}'s states are implausible ({q.reasons}); "
+                          f"ignored for {q.until_s - q.at_s:.0f} s")
         return out, hops, ages
 
     def _tick(self, info: TickInfo) -> None:
@@ -818,7 +821,9 @@ class Agent:
                 "rejected_by_reason": dict(w.get("rejected", {})),
                 "learner_frozen": bool(w.get("frozen", False)),
                 "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped,
-                "setpoints_refused": self.setpoints_refused}
+                "setpoints_refused": self.setpoints_refused,
+                "implausible_states": dict(self.neighbour_filter.counts),
+                "neighbour_quarantines": self.neighbour_filter.quarantines}
 
     def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
                   link: Any) -> dict[str, Any]:
@@ -853,7 +858,11 @@ class Agent:
             "bus_dropped": self._bus.counters().dropped_total,
             "mavlink_dropped": link.rx_dropped(), "mavlink_rx": link.counters(),
             "failsafe": self.failsafe.mode.name,
-            "implausible_leader_states": self.implausible_leader_states,
+            "implausible_leader_states": self.neighbour_filter.by_sender.get(
+                self.cfg.leader.id, 0),
+            "implausible_states": dict(self.neighbour_filter.counts),
+            "neighbour_quarantines": self.neighbour_filter.quarantines,
+            "quarantined_neighbours": sorted(self.neighbour_filter.quarantined(now)),
             "zenoh_alive": sorted(self._bus.alive()),
         }
         lc = link.counters()

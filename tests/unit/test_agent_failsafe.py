@@ -2,7 +2,7 @@
 
 import pytest
 
-from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView, plausible
+from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView
 
 DT = 0.01
 
@@ -56,14 +56,6 @@ def test_link_loss_has_priority_and_clears_with_the_link():
     assert first(modes, Mode.LINK_LOST) == pytest.approx(3.0, abs=0.02)
     assert all(m == Mode.LINK_LOST for t, m in modes if 3.02 <= t < 4.99)
     assert all(m == Mode.NOMINAL for t, m in modes if t >= 5.01)
-
-
-def test_implausible_leader_jumps_are_refused():
-    cfg = FailsafeConfig(max_jump_m=5.0, max_speed_mps=10.0)
-    assert plausible(None, None, 2.0, 0.5, 0.0, cfg)
-    assert plausible(2.0, 0.0, 2.5, 0.5, 0.05, cfg)
-    assert not plausible(2.0, 0.0, 9.0, 0.5, 0.05, cfg)  # 7 m in 50 ms
-    assert not plausible(2.0, 0.0, 2.0, 25.0, 0.05, cfg)  # 25 m/s climb
 
 
 # ---------------------------------------------------------------- link loss and re-reading
@@ -157,9 +149,3 @@ def test_failsafe_timings_are_validated():
         FailsafeConfig(leader_lost_s=5.0, leader_land_s=4.0)
     with pytest.raises(ValueError, match="link_lost_s"):
         FailsafeConfig(link_lost_s=float("nan"))
-
-
-def test_non_finite_leader_states_are_implausible():
-    cfg = FailsafeConfig()
-    assert not plausible(None, None, float("nan"), 0.0, 0.0, cfg)
-    assert not plausible(2.0, 0.0, 2.0, float("inf"), 0.1, cfg)
