@@ -196,7 +196,9 @@ class ZenohConfig:
     listen; in client mode the router holds it)."""
     acl: bool = False
     """Load the per-agent access-control policy (each agent publishes only under its own
-    key prefix) on this node.  Peer mode only: in client mode the router enforces it."""
+    key prefix) on this node.  Peer mode only: in client mode the router enforces it.  It
+    names each agent by its zenoh user (``user_password_file``) and/or, with ``tls_mtls``, by
+    its certificate's common name (both set: a link must show both)."""
     acl_operators: tuple[str, ...] = ("operator",)
     """Zenoh user names allowed to send commands to every agent (the monitor's)."""
     tls_root_ca: str | None = None
@@ -649,9 +651,10 @@ def _check_zenoh(z: ZenohConfig) -> None:
     if z.acl and z.mode == "client":
         raise ConfigError("zenoh.acl: a client does not enforce the ACL, its router does; "
                           "load the ACL in the router's config (deploy/zenoh/router-*.json5)")
-    if z.acl and z.user_password_file is None and z.tls_cert is None:
-        raise ConfigError("zenoh.acl: the ACL matches authenticated names; set "
-                          "zenoh.user_password_file (and _dictionary) or zenoh.tls_cert")
+    if z.acl and z.user_password_file is None and not z.tls_mtls:
+        raise ConfigError("zenoh.acl: the ACL matches authenticated names (zenoh user names, "
+                          "or certificate common names under mutual TLS); set "
+                          "zenoh.user_password_file (and _dictionary) or zenoh.tls_mtls")
     if z.user_password_dictionary is not None and z.user_password_file is None:
         raise ConfigError("zenoh.user_password_dictionary: needs zenoh.user_password_file "
                           "(this agent's own password)")

@@ -266,7 +266,8 @@ class Agent:
             cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
             tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
                             mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
-        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators)
+        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators,
+                         usernames=auth is not None, cert_common_names=z.tls_mtls)
                if z.acl else None)
         return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
                          listen=tuple(parse_endpoints(list(listen))) if listen else None,

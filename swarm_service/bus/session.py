@@ -362,18 +362,32 @@ def open_session(cfg: BusConfig) -> Iterator[zenoh.Session]:
         session.close()
 
 
-def agent_acl(swarm: str, agents: Iterable[str], operators: Iterable[str] = ()) -> dict[str, Any]:
-    """A zenoh ``access_control`` object for one swarm where the zenoh *user name* of every
-    agent equals its agent name (user/password auth, or a TLS certificate common name):
+def agent_acl(
+    swarm: str,
+    agents: Iterable[str],
+    operators: Iterable[str] = (),
+    *,
+    usernames: bool = True,
+    cert_common_names: bool = False,
+) -> dict[str, Any]:
+    """A zenoh ``access_control`` object for one swarm where every agent (and operator) is
+    identified by its name: as its zenoh *user name* (user/password auth, ``usernames``), as
+    the common name of its TLS certificate (mutual TLS, ``cert_common_names``), or both at
+    once (then a link must show both: zenoh ANDs the lists of one subject):
 
     - each agent may publish (``put``) and declare liveliness tokens only under its own
       ``swarm/<swarm>/<agent>/**``, and may subscribe to everything in the swarm;
     - each operator may publish ``cmd`` to every agent, subscribe to everything and declare its
       own liveliness token;
-    - everything else is denied (``default_permission: deny``).
+    - everything else is denied (``default_permission: deny``): a link that shows no known
+      name (no password, no certificate of ours) may do nothing.
 
     Rules are applied on ingress of the node that loads the ACL (a router, or every peer).
+    Subject ids: ``user-<name>``, ``cert-<name>`` or ``id-<name>`` (both).
     """
+    if not (usernames or cert_common_names):
+        raise ConfigError("agent_acl: name the identity to match (usernames and/or "
+                          "cert_common_names)")
     from swarm_service.bus.keys import Channel, SwarmKeys, validate_name
 
     keys = SwarmKeys(swarm)
@@ -415,12 +429,18 @@ def agent_acl(swarm: str, agents: Iterable[str], operators: Iterable[str] = ()) 
                 "key_exprs": writes,
             }
         )
-        subjects.append({"id": f"user-{name}", "usernames": [name]})
+        prefix = "id" if usernames and cert_common_names else "user" if usernames else "cert"
+        subject: dict[str, Any] = {"id": f"{prefix}-{name}"}
+        if usernames:
+            subject["usernames"] = [name]
+        if cert_common_names:
+            subject["cert_common_names"] = [name]
+        subjects.append(subject)
         policies.append(
             {
                 "id": f"policy-{name}",
                 "rules": ["swarm-egress", "swarm-subscribe", f"write-{name}"],
-                "subjects": [f"user-{name}"],
+                "subjects": [subject["id"]],
             }
         )
     return {

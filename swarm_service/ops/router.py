@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
@@ -50,6 +50,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--print-acl", metavar="SWARM.TOML",
                    help="print the access_control object (json) for the swarm in SWARM.TOML "
                         "(each agent publishes only under its own key prefix) and exit")
+    p.add_argument("--acl-subjects", choices=("auto", "user", "cert", "both"), default="auto",
+                   help="with --print-acl: name agents by zenoh user name, by TLS certificate "
+                        "common name (mTLS), or both; auto: what SWARM.TOML's [zenoh] uses "
+                        "(user_password_file -> user, tls_mtls -> cert)")
+    p.add_argument("--json5", action="store_true",
+                   help="with --print-acl: print the commented json5 block of the "
+                        "deploy/zenoh/*.json5 files (paste it over the file's access_control)")
 
 
 def _stamp(t: float) -> str:
@@ -77,6 +84,64 @@ def table_line(alive: dict[tuple[str, str], float], now: float, as_json: bool) -
     return f"{_stamp(now)} alive " + "; ".join(parts)
 
 
+def acl_subjects(choice: str, zenoh: Any) -> tuple[bool, bool]:
+    """``(usernames, cert_common_names)`` for ``--acl-subjects`` over a ``[zenoh]`` table."""
+    if choice == "auto":
+        users = zenoh.user_password_file is not None
+        certs = bool(zenoh.tls_mtls)
+        return (users or not certs), certs
+    return choice in ("user", "both"), choice in ("cert", "both")
+
+
+def acl_json5(acl: Mapping[str, Any], generated_from: str, indent: str = "  ") -> str:
+    """The ``access_control`` object as the commented json5 block of the deploy files (pure;
+    ``generated_from`` names the call that built it)."""
+    i1, i2, i3 = indent, indent * 2, indent * 3
+
+    def v(x: object) -> str:
+        return json.dumps(x)
+
+    kinds = {k for sub in acl["subjects"] for k in sub if k != "id"}
+    flag = {frozenset({"cert_common_names"}): " --acl-subjects cert",
+            frozenset({"usernames", "cert_common_names"}): " --acl-subjects both"}.get(
+        frozenset(kinds), "")
+    lines = [
+        f"{i1}// Generated from {generated_from};",
+        f"{i1}// tests/unit/test_deploy_configs.py checks it still matches.  For another swarm or "
+        "other",
+        f"{i1}// agents, regenerate it: swarm router --print-acl /etc/swarm/swarm.toml{flag} "
+        "--json5",
+        f"{i1}access_control: {{",
+        f"{i2}enabled: {v(acl['enabled'])},",
+        f"{i2}default_permission: {v(acl['default_permission'])},",
+        f"{i2}rules: [",
+    ]
+    for r in acl["rules"]:
+        lines += [f"{i3}{{ id: {v(r['id'])}, permission: {v(r['permission'])}, "
+                  f"flows: {v(r['flows'])},",
+                  f"{i3}  messages: {v(r['messages'])},",
+                  f"{i3}  key_exprs: {v(r['key_exprs'])} }},"]
+    lines += [f"{i2}],", f"{i2}subjects: ["]
+    for sub in acl["subjects"]:
+        fields = ", ".join(f"{k}: {v(x)}" for k, x in sub.items())
+        lines.append(f"{i3}{{ {fields} }},")
+    lines += [f"{i2}],", f"{i2}policies: ["]
+    for pol in acl["policies"]:
+        lines.append(f"{i3}{{ id: {v(pol['id'])}, rules: {v(pol['rules'])}, "
+                     f"subjects: {v(pol['subjects'])} }},")
+    lines += [f"{i2}],", f"{i1}}},"]
+    return "\n".join(lines) + "\n"
+
+
+def acl_call(swarm: str, agents: list[str], operators: list[str], usernames: bool,
+             certs: bool) -> str:
+    """How :func:`acl_json5`'s header names the builder call."""
+    extra = "" if (usernames, certs) == (True, False) else (
+        f", usernames={usernames}, cert_common_names={certs}")
+    return (f"swarm_service.bus.agent_acl({json.dumps(swarm)}, {json.dumps(agents)}, "
+            f"{json.dumps(operators)}{extra})")
+
+
 def run(args: argparse.Namespace, out: IO[str] | None = None,
         stop: threading.Event | None = None, wall: Callable[[], float] = time.time) -> int:
     from swarm_service.bus import parse_endpoints, validate_name
@@ -88,8 +153,14 @@ def run(args: argparse.Namespace, out: IO[str] | None = None,
         from swarm_service.bus import agent_acl
 
         cfg = config.load(args.print_acl)
-        acl = agent_acl(cfg.name, [a.id for a in cfg.agents], cfg.zenoh.acl_operators)
-        print(json.dumps({"access_control": acl}, indent=2), file=stream)
+        users, certs = acl_subjects(getattr(args, "acl_subjects", "auto"), cfg.zenoh)
+        ids, ops = [a.id for a in cfg.agents], list(cfg.zenoh.acl_operators)
+        acl = agent_acl(cfg.name, ids, ops, usernames=users, cert_common_names=certs)
+        if getattr(args, "json5", False):
+            print(acl_json5(acl, acl_call(cfg.name, ids, ops, users, certs)), end="",
+                  file=stream)
+        else:
+            print(json.dumps({"access_control": acl}, indent=2), file=stream)
         return 0
     if args.swarm is not None:
         try:

@@ -166,3 +166,17 @@ def test_importing_the_package_does_not_import_zenoh() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_acl_names_agents_by_user_by_certificate_or_by_both_and_zenoh_takes_each() -> None:
+    for users, certs, ident in ((True, False, "user"), (False, True, "cert"),
+                                (True, True, "id")):
+        acl = agent_acl("alpha", ["lead", "f1"], ["operator"], usernames=users,
+                        cert_common_names=certs)
+        f1 = next(s for s in acl["subjects"] if s["id"] == f"{ident}-f1")
+        assert f1.get("usernames") == (["f1"] if users else None)
+        assert f1.get("cert_common_names") == (["f1"] if certs else None)
+        assert [p["id"] for p in acl["policies"] if p["subjects"] == [f1["id"]]] == ["policy-f1"]
+        str(to_zenoh_config(BusConfig(access_control=acl)))  # zenoh parses it
+    with pytest.raises(ConfigError, match="identity"):
+        agent_acl("alpha", ["lead"], usernames=False, cert_common_names=False)

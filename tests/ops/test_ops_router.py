@@ -121,3 +121,23 @@ def test_print_acl_into_a_closed_pipe_is_quiet(tmp_path: Path) -> None:
     ok = subprocess.run([*SWARM, "router", "--print-acl", str(cfg)], capture_output=True,
                         text=True, timeout=30, env=ENV)
     assert ok.returncode == 0 and "access_control" in json.loads(ok.stdout)
+
+
+def test_print_acl_json5_regenerates_the_shipped_mtls_block_and_auto_follows_the_config() -> None:
+    from argparse import Namespace
+
+    from swarm_service.ops.router import acl_subjects
+
+    deploy = Path(__file__).resolve().parents[2] / "deploy"
+    r = subprocess.run([*SWARM, "router", "--print-acl", str(deploy / "swarm.toml"),
+                        "--acl-subjects", "cert", "--json5"], capture_output=True, text=True,
+                       timeout=30, env=ENV)
+    assert r.returncode == 0, r.stderr
+    assert 'cert_common_names: ["f1"]' in r.stdout
+    assert r.stdout in (deploy / "zenoh" / "router-mtls.json5").read_text()
+    z = Namespace(user_password_file=None, tls_mtls=True)
+    assert acl_subjects("auto", z) == (False, True)
+    assert acl_subjects("auto", Namespace(user_password_file="p", tls_mtls=False)) == (True, False)
+    assert acl_subjects("auto", Namespace(user_password_file="p", tls_mtls=True)) == (True, True)
+    assert acl_subjects("auto", Namespace(user_password_file=None, tls_mtls=False)) == (True, False)
+    assert acl_subjects("both", z) == (True, True)

@@ -62,19 +62,46 @@ def test_every_deploy_zenoh_file_loads_in_zenoh_with_multicast_off_and_its_mode(
             assert auth["user"] or auth["dictionary_file"], f.name
 
 
-def test_acl_in_the_deploy_files_is_the_one_agent_acl_builds_for_the_example_swarm() -> None:
+ACL_FILES = {  # file -> (usernames, cert_common_names): how its ACL names the agents
+    "router-usrpwd-acl.json5": (True, False),
+    "peer-usrpwd-acl.json5": (True, False),
+    "router-mtls.json5": (False, True),
+    "peer-mtls.json5": (False, True),
+}
+
+
+def test_every_router_and_peer_config_with_authentication_carries_an_acl() -> None:
     import zenoh
 
+    for f in ZENOH_FILES:
+        acl = json.loads(zenoh.Config.from_file(str(f)).get_json("access_control"))
+        authenticated = "usrpwd" in f.name or "mtls" in f.name
+        if authenticated and not f.name.startswith("client"):  # clients: the router enforces
+            assert acl["enabled"] is True and acl["default_permission"] == "deny", f.name
+            assert f.name in ACL_FILES
+        else:
+            assert acl["enabled"] is False, f.name
+
+
+def test_acl_in_the_deploy_files_is_the_one_agent_acl_builds_for_the_example_swarm() -> None:
+    """Byte for byte: the files' blocks are regenerated from the builder
+    (``swarm router --print-acl deploy/swarm.toml [--acl-subjects cert] --json5``)."""
+    import zenoh
+
+    from swarm_service.ops.router import acl_call, acl_json5
+
     cfg = config.load(DEPLOY / "swarm.toml")
-    want = agent_acl(cfg.name, [a.id for a in cfg.agents], cfg.zenoh.acl_operators)
-    ours = zenoh.Config()  # through zenoh too, so both sides get its defaults filled in
-    ours.insert_json5("access_control", json.dumps(want))
-    acl_files = [f for f in ZENOH_FILES if "acl" in f.name]
-    assert len(acl_files) == 2
-    for f in acl_files:
+    ids, ops = [a.id for a in cfg.agents], list(cfg.zenoh.acl_operators)
+    for name, (users, certs) in ACL_FILES.items():
+        f = DEPLOY / "zenoh" / name
+        want = agent_acl(cfg.name, ids, ops, usernames=users, cert_common_names=certs)
+        ours = zenoh.Config()  # through zenoh too, so both sides get its defaults filled in
+        ours.insert_json5("access_control", json.dumps(want))
         got = json.loads(zenoh.Config.from_file(str(f)).get_json("access_control"))
-        assert got == json.loads(ours.get_json("access_control")), f.name
-        assert got["enabled"] is True and got["default_permission"] == "deny"
+        assert got == json.loads(ours.get_json("access_control")), name
+        assert acl_json5(want, acl_call(cfg.name, ids, ops, users, certs)) in f.read_text(), name
+        kinds = {k for s in got["subjects"] for k, v in s.items() if k != "id" and v}
+        assert kinds == ({"usernames"} if users else {"cert_common_names"}), name
 
 
 def test_the_fleet_config_is_a_client_of_the_ground_router_with_per_agent_passwords() -> None:
@@ -123,6 +150,7 @@ def test_alive_keys_are_parsed_and_anything_else_is_not() -> None:
         ('acl = true\nmode = "client"\nconnect = ["tcp/10.0.0.1:7447"]\n'
          'user_password_file = "p"', "router"),
         ("acl = true", "authenticated"),
+        ('acl = true\ntls_root_ca = "ca"\ntls_cert = "c"\ntls_key = "k"', "tls_mtls"),
         ('user_password_dictionary = "d"', "user_password_file"),
         ('tls_cert = "c"\ntls_root_ca = "ca"', "go together"),
         ('tls_mtls = true\ntls_root_ca = "ca"', "mutual TLS"),
@@ -157,7 +185,9 @@ reconnect_max_s = 1.0"""
     assert bus.tls.certificate_path == tmp_path / "f1.pem"
     assert bus.tls.private_key_path == tmp_path / "f1.key"
     assert bus.tls.mtls and not bus.tls.verify_name_on_connect
-    assert bus.access_control == agent_acl("demo", ["leader", "f1"], ["operator"])
+    # passwords and mTLS both on: a link must show both the user name and the certificate
+    assert bus.access_control == agent_acl("demo", ["leader", "f1"], ["operator"],
+                                           usernames=True, cert_common_names=True)
     assert bus.lease_s == 1.0 and not bus.multicast_scouting
     from swarm_service.bus.session import config_entries
 
