@@ -199,6 +199,9 @@ class Agent:
         self.t_start = 0.0
         self.hold = (0.0, 0.0)
         self.last_formation_error: float | None = None
+        """Altitude minus the formation point flown to (observer estimate + offset) [m]."""
+        self.last_formation_error_raw: float | None = None
+        """Altitude minus the leader's raw bus state + offset (unchecked) [m]."""
         self.setpoints_sent = 0
         self.setpoints_refused = 0
         self.resumed_from: str | None = None
@@ -683,6 +686,7 @@ class Agent:
             role = Role.LEADER
             ref = self.leader.reference(t)[0]
             formation_error = meas.altitude_m - ref
+            formation_error_raw = float("nan")
         else:
             assert self.follower is not None
             role = Role.FOLLOWER
@@ -701,10 +705,15 @@ class Agent:
                 # formation point is current when control resumes
                 zeta = self.follower.track_leader(nb, info.dt_s)
                 out = None
+            # the formation error is against the point we fly to: the observer's (checked)
+            # leader estimate; the leader's raw state on the bus is unchecked (an injected one
+            # showed 105 m) and its error is kept under its own name
+            known = self.follower.zeta is not None
+            ref = float(zeta[0]) + me.offset_m if known else float("nan")
+            formation_error = meas.altitude_m - ref
             lead = bus.latest(cfg.leader.id)
-            formation_error = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
-                               if lead is not None else float("nan"))
-            ref = (lead[0].body.altitude_m + me.offset_m) if lead is not None else float("nan")
+            formation_error_raw = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
+                                   if lead is not None else float("nan"))
             if self.worker is not None:
                 if out is not None and out.sample is not None:
                     self.worker.submit(*out.sample)
@@ -749,6 +758,7 @@ class Agent:
                 link.send_heartbeat()
                 self.health.last_heartbeat_sent = now
         self.last_formation_error = formation_error
+        self.last_formation_error_raw = formation_error_raw
         try:
             if publish:
                 bus.publish_state(State(role, tuple(float(v) for v in zeta), hops,
@@ -771,7 +781,8 @@ class Agent:
         if k % max(1, round(1 / (self.opts.log_hz * period))) == 0:
             self.log.write("telemetry", t_s=t, altitude_m=meas.altitude_m,
                            climb_rate_mps=meas.climb_rate_mps, reference_m=ref,
-                           formation_error_m=formation_error, a_up_mps2=a_up,
+                           formation_error_m=formation_error,
+                           formation_error_raw_leader_m=formation_error_raw, a_up_mps2=a_up,
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
@@ -874,6 +885,9 @@ class Agent:
                                  "stale": lc["sig_stale_new_stream"]}
             d["sig_ts_save_errors"] = lc["sig_ts_save_errors"]
         d.update(self._vehicle_model())
+        fr = self.last_formation_error_raw
+        if fr is not None and math.isfinite(fr):
+            d["formation_error_raw_leader_m"] = fr
         if K is not None:
             d["K"] = K.ravel().tolist()
             d["gain_rel_err"] = float(np.linalg.norm(K - self.K_star)

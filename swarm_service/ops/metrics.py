@@ -33,6 +33,7 @@ COUNTERS = (
 GAUGES = (
     "swarm_altitude_meters",
     "swarm_formation_error_meters",
+    "swarm_formation_error_raw_leader_meters",
     "swarm_tick_p50_seconds",
     "swarm_tick_p99_seconds",
     "swarm_tick_rate_hertz",
@@ -87,8 +88,14 @@ class SwarmMetrics:
             "swarm_monitor_dropped_payloads", "Payloads the monitor's bus dropped, by reason.",
             ("reason",), registry=r)
         self.altitude = gauge("swarm_altitude_meters", "Altitude above home [m, up].")
-        self.formation_error = gauge("swarm_formation_error_meters",
-                                     "Distance from the formation point [m].")
+        self.formation_error = gauge(
+            "swarm_formation_error_meters",
+            "Altitude minus the formation point the agent flies to (its checked leader "
+            "estimate + offset) [m].")
+        self.formation_error_raw = gauge(
+            "swarm_formation_error_raw_leader_meters",
+            "Altitude minus the leader's raw, unchecked bus state + offset [m]; far from "
+            "swarm_formation_error_meters: the leader's state and the estimate disagree.")
         self.tick_p50 = gauge("swarm_tick_p50_seconds", "Median tick execution time [s].")
         self.tick_p99 = gauge("swarm_tick_p99_seconds", "99th percentile tick execution time [s].")
         self.tick_rate = gauge("swarm_tick_rate_hertz", "Control loop rate [Hz].")
@@ -143,6 +150,7 @@ class SwarmMetrics:
         for gauge, key, scale in (
             (self.altitude, "altitude_m", 1.0),
             (self.formation_error, "formation_error_m", 1.0),
+            (self.formation_error_raw, "formation_error_raw_leader_m", 1.0),
             (self.tick_p50, "tick_p50_ms", 1e-3),
             (self.tick_p99, "tick_p99_ms", 1e-3),
             (self.tick_rate, "tick_rate_hz", 1.0),

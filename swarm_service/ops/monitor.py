@@ -74,6 +74,7 @@ TELEMETRY_FIELDS: Mapping[str, str] = {
     "armed": _BOOL,
     "altitude_m": _NUMBER,
     "formation_error_m": _NUMBER,
+    "formation_error_raw_leader_m": _NUMBER,
     "ticks": _COUNT,
     "overruns": _COUNT,
     "skipped": _COUNT,
@@ -99,7 +100,8 @@ TELEMETRY_FIELDS: Mapping[str, str] = {
     "failsafe": _TEXT,
     "learner_frozen_reason": _TEXT,
 }
-OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason"})
+OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason",
+                             "formation_error_raw_leader_m"})
 """Fields only followers publish (the leader has no learned gain), or that older agents do
 not publish yet."""
 

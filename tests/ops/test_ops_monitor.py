@@ -38,7 +38,8 @@ def tele(**kw: Any) -> dict[str, Any]:
     """A telemetry object shaped like swarm_service.agent.runner.Agent.telemetry()."""
     d: dict[str, Any] = {
         "role": "follower", "mode": "GUIDED", "armed": True, "altitude_m": 3.0,
-        "formation_error_m": 0.02, "ticks": 1000, "overruns": 1, "skipped": 0,
+        "formation_error_m": 0.02, "formation_error_raw_leader_m": 0.05, "ticks": 1000,
+        "overruns": 1, "skipped": 0,
         "tick_p50_ms": 0.4, "tick_p99_ms": 1.5, "tick_rate_hz": 20.0, "deadline_misses": 2,
         "gain_updates_accepted": 5, "gain_updates_rejected": 3,
         "rejected_by_reason": {"late": 2, "trust_region": 1}, "learner_frozen": False,
@@ -333,6 +334,9 @@ def test_metrics_follow_rows_and_counters_stay_monotonic_across_restart() -> Non
     assert s[("swarm_gain_updates_accepted_total", (("agent", "f1"),))] == 5
     assert s[("swarm_agent_alive", (("agent", "f1"),))] == 1
     assert s[("swarm_tick_p99_seconds", (("agent", "f1"),))] == pytest.approx(1.5e-3)
+    assert s[("swarm_formation_error_meters", (("agent", "f1"),))] == pytest.approx(0.02)
+    assert s[("swarm_formation_error_raw_leader_meters", (("agent", "f1"),))] == pytest.approx(
+        0.05)
     assert s[("swarm_telemetry_age_seconds", (("agent", "f1"),))] == pytest.approx(0.5)
     assert s[("swarm_monitor_dropped_payloads_total", (("reason", "malformed"),))] == 2
     assert s[("swarm_tick_seconds_count", (("agent", "f1"),))] == 1

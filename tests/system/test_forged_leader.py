@@ -3,7 +3,9 @@ peers on loopback (no ACL: anyone on the network may publish).  A forger's own z
 publishes states under the leader's name for 2 s, 20 Hz, each carrying the leader's *true*
 altitude and climb rate (read from the bus just before) with ``zeta`` 40 m above it and a
 sequence number above the leader's.  The follower's leader estimate must not move, and it
-must count and report what it dropped."""
+must count and report what it dropped.  Then, once the leader is followed again, 1 s of
+states 100 m above the truth (altitude and zeta agree): the formation error f1 reports must be
+the one against what it flies on, while ``formation_error_raw_leader_m`` shows the lie."""
 
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ def _telemetry(path: Path) -> list[dict]:
     return [r for r in read_records(path) if r["type"] == "telemetry"] if path.exists() else []
 
 
-def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_follower(
+def test_forged_leader_states_move_no_follower_and_its_formation_error_stays_true(
     tmp_path: Path, procs: Procs
 ) -> None:
     import zenoh
@@ -59,6 +61,14 @@ def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_f
 
     eps = tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zp]))
     forger = zenoh.open(to_zenoh_config(BusConfig(connect=eps, listen=())))
+
+    def fly_until(t_wall: float) -> None:
+        t_stop = time.monotonic() + 60
+        while not ((tel := _telemetry(tmp_path / "f1.jsonl")) and tel[-1]["t"] >= t_wall):
+            assert time.monotonic() < t_stop
+            assert agents["f1"].poll() is None, (tmp_path / "f1.log").read_text()[-2000:]
+            time.sleep(0.5)
+
     try:
         with SwarmWatcher(BusConfig(connect=eps, listen=()), swarm="t",
                           members=["leader", "f1"]) as eye:
@@ -67,32 +77,36 @@ def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_f
             while not (pub.matching_status.matching and eye.latest_state("leader")):
                 assert time.monotonic() < t_end, "the forger found no subscriber"
                 time.sleep(0.05)
+
+            def forge(seconds: float, zeta_lie_m: float, altitude_lie_m: float) -> int:
+                sent, t_stop = 0, time.time() + seconds
+                seq = None
+                while time.time() < t_stop:
+                    got = eye.latest_state("leader")
+                    assert got is not None
+                    true = got[0]
+                    seq = max(seq or 0, true.seq + 10**9) + 1  # above the leader's numbers
+                    alt, vz = true.body.altitude_m, true.body.vz_mps
+                    lie = State(Role.LEADER, (alt + zeta_lie_m, vz), 0, alt + altitude_lie_m,
+                                vz)
+                    pub.put(encode(lie, sender="leader", seq=seq, sent_at_s=time.time()))
+                    sent += 1
+                    time.sleep(0.05)
+                return sent
+
+            # 1. the adversary's state: true altitude and climb rate, zeta 40 m above
             t0 = time.time()
-            sent = 0
-            while time.time() < t0 + FORGE_S:
-                got = eye.latest_state("leader")
-                assert got is not None
-                true, _ = got
-                lie = State(Role.LEADER, (true.body.altitude_m + LIE_M, true.body.vz_mps), 0,
-                            true.body.altitude_m, true.body.vz_mps)
-                pub.put(encode(lie, sender="leader", seq=true.seq + 10**9 + sent,
-                               sent_at_s=time.time()))
-                sent += 1
-                time.sleep(0.05)
+            sent = forge(FORGE_S, LIE_M, 0.0)
             t1 = time.time()
+            fly_until(t1 + 8.0)  # the quarantine (5 s) ends, the leader is followed again
+            # 2. a consistent state 100 m above the truth: what does telemetry report?
+            t2 = time.time()
+            forge(1.0, 100.0, 100.0)
+            t3 = time.time()
     finally:
         forger.close()
-
-    t_stop = time.monotonic() + 60
-    f1_at_stop = 0.0
-    while True:  # fly on 8 s after the forgery
-        tel = _telemetry(tmp_path / "f1.jsonl")
-        if tel and tel[-1]["t"] >= t1 + 8.0:
-            f1_at_stop = tel[-1]["t"]
-            break
-        assert time.monotonic() < t_stop
-        assert agents["f1"].poll() is None, (tmp_path / "f1.log").read_text()[-2000:]
-        time.sleep(0.5)
+    fly_until(t3 + 3.0)
+    f1_at_stop = _telemetry(tmp_path / "f1.jsonl")[-1]["t"]
     for p in agents.values():
         p.send_signal(signal.SIGTERM)
     for aid, p in agents.items():
@@ -105,7 +119,11 @@ def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_f
     la = np.array([r["altitude_m"] for r in lead])
     est_err = np.array([r["zeta"][0] - np.interp(r["t"], lt, la) for r in f1])
     alt_err = np.array([r["altitude_m"] - 1.0 - np.interp(r["t"], lt, la) for r in f1])
-    last = f1[-1]
+    last = next(r for r in reversed(f1) if r["t"] <= t2)
+    during2 = [r for r in f1 if t2 + 0.2 <= r["t"] <= t3 + 0.2]
+    fe = [r["formation_error_m"] for r in during2]
+    raw = [r["formation_error_raw_leader_m"] for r in during2
+           if r.get("formation_error_raw_leader_m") is not None]
     modes = [r["mode"] for r in recs if r["type"] == "failsafe"]
     quarantined = [r for r in recs if r["type"] == "neighbour_quarantined"]
     print(json.dumps({
@@ -116,6 +134,11 @@ def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_f
         "neighbour_quarantines": last.get("neighbour_quarantines"),
         "quarantine_events": [(q["sender"], q["reasons"]) for q in quarantined],
         "failsafe_modes": modes,
+        "during_100m_lie": {
+            "formation_error_m_max_abs": round(max(abs(x) for x in fe), 3) if fe else None,
+            "formation_error_raw_leader_m_min": round(min(raw), 2) if raw else None,
+            "implausible_states": f1[-1].get("implausible_states"),
+        },
     }))
     assert len(f1) > 50
     # the follower's leader estimate and its altitude did not follow the lie
@@ -123,5 +146,11 @@ def test_a_forged_leader_state_with_a_true_altitude_and_zeta_40_m_off_moves_no_f
     assert np.abs(alt_err).max() < 1.5
     # it dropped the forged samples, counted them by reason and reported the liar once
     assert last["implausible_states"]["zeta"] >= 5
-    assert [q["sender"] for q in quarantined] == ["leader"]
+    assert [q["sender"] for q in quarantined if q["t"] < t2] == ["leader"]
     assert last["neighbour_quarantines"] == 1
+    # 2. the formation error reported is against what f1 flies on, not the raw leader state;
+    # the raw one is there under its own name and shows the lie
+    assert len(fe) >= 5
+    assert max(abs(x) for x in fe) < 1.0
+    assert raw and min(raw) < -90.0
+    assert f1[-1]["implausible_states"]["altitude"] >= 1
