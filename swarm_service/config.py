@@ -207,7 +207,9 @@ class ZenohConfig:
     listen; in client mode the router holds it)."""
     acl: bool = False
     """Load the per-agent access-control policy (each agent publishes only under its own
-    key prefix) on this node.  Peer mode only: in client mode the router enforces it."""
+    key prefix) on this node.  Peer mode only: in client mode the router enforces it.  It
+    names each agent by its zenoh user (``user_password_file``) and/or, with ``tls_mtls``, by
+    its certificate's common name (both set: a link must show both)."""
     acl_operators: tuple[str, ...] = ("operator",)
     """Zenoh user names allowed to send commands to every agent (the monitor's)."""
     tls_root_ca: str | None = None
@@ -266,6 +268,14 @@ class FailsafeSettings:
     clear_s: float = 1.0
     max_jump_m: float = 5.0
     max_speed_mps: float = 10.0
+    plausible_margin_m: float = 2.0
+    """A neighbour's altitude and leader estimate beyond ``limits`` ± this are implausible."""
+    quarantine_after: int = 5
+    """Implausible states within ``quarantine_window_s`` that quarantine a neighbour."""
+    quarantine_window_s: float = 2.0
+    quarantine_s: float = 5.0
+    """How long a quarantined neighbour is ignored (keep it below leader_land_s -
+    leader_lost_s, so that a wrongly quarantined leader costs a hold, not a landing)."""
 
 
 @dataclass(frozen=True)
@@ -436,6 +446,10 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         clear_s=fs.get("clear_s", "float", 1.0, lo=0.0, hi=600.0),
         max_jump_m=fs.get("max_jump_m", "float", 5.0, lo=0.01, hi=1e4, lo_open=True),
         max_speed_mps=fs.get("max_speed_mps", "float", 10.0, lo=0.01, hi=1e3, lo_open=True),
+        plausible_margin_m=fs.get("plausible_margin_m", "float", 2.0, lo=0.0, hi=1e4),
+        quarantine_after=fs.get("quarantine_after", "int", 5, lo=1, hi=10_000),
+        quarantine_window_s=fs.get("quarantine_window_s", "float", 2.0, lo=0.01, hi=3600.0),
+        quarantine_s=fs.get("quarantine_s", "float", 5.0, lo=0.01, hi=3600.0),
     )
     fs.done()
     if failsafe.leader_land_s <= failsafe.leader_lost_s:
@@ -788,9 +802,10 @@ def _check_zenoh(z: ZenohConfig) -> None:
     if z.acl and z.mode == "client":
         raise ConfigError("zenoh.acl: a client does not enforce the ACL, its router does; "
                           "load the ACL in the router's config (deploy/zenoh/router-*.json5)")
-    if z.acl and z.user_password_file is None and z.tls_cert is None:
-        raise ConfigError("zenoh.acl: the ACL matches authenticated names; set "
-                          "zenoh.user_password_file (and _dictionary) or zenoh.tls_cert")
+    if z.acl and z.user_password_file is None and not z.tls_mtls:
+        raise ConfigError("zenoh.acl: the ACL matches authenticated names (zenoh user names, "
+                          "or certificate common names under mutual TLS); set "
+                          "zenoh.user_password_file (and _dictionary) or zenoh.tls_mtls")
     if z.user_password_dictionary is not None and z.user_password_file is None:
         raise ConfigError("zenoh.user_password_dictionary: needs zenoh.user_password_file "
                           "(this agent's own password)")

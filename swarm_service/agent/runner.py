@@ -36,10 +36,11 @@ from swarm_service.agent.controller import (
     VerticalState,
 )
 from swarm_service.agent.envelope import VerticalEnvelope
-from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView, plausible
+from swarm_service.agent.failsafe import Failsafe, FailsafeConfig, Mode, VehicleView
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
+from swarm_service.agent.plausibility import NeighbourFilter, PlausibilityLimits
 from swarm_service.agent.readiness import notify_ready
 from swarm_service.agent.runlog import RunLog
 from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_sources
@@ -227,6 +228,9 @@ class Agent:
         self.t_start = 0.0
         self.hold = (0.0, 0.0)
         self.last_formation_error: float | None = None
+        """Altitude minus the formation point flown to (observer estimate + offset) [m]."""
+        self.last_formation_error_raw: float | None = None
+        """Altitude minus the leader's raw bus state + offset (unchecked) [m]."""
         self.setpoints_sent = 0
         self.setpoints_refused = 0
         self.resumed_from: str | None = None
@@ -245,7 +249,6 @@ class Agent:
         self._last_reopen_s = -math.inf
         self._heartbeat_asked_s = -math.inf
         self.link_recoveries = 0
-        self.implausible_leader_states = 0
         lim = cfg.limits
         self.envelope = VerticalEnvelope(
             lim.accel_up_mps2, lim.accel_down_mps2, lim.min_altitude_m, lim.max_altitude_m,
@@ -258,8 +261,11 @@ class Agent:
         self.lag_source = "config" if cfg.estimator.actuator_lag_s is not None else "initial"
         self.lag_id: LagIdentifier | None = None
         self._lag_id_start_t: float | None = None
-        self._leader_prev: tuple[float, float] | None = None  # (altitude, receive time)
-        self._leader_rejected_seq: int | None = None
+        self.neighbour_filter = NeighbourFilter(cfg.leader.id, self.pr.q, PlausibilityLimits(
+            lim.min_altitude_m, lim.max_altitude_m, fs.max_speed_mps, fs.max_jump_m,
+            envelope_margin_m=fs.plausible_margin_m, quarantine_after=fs.quarantine_after,
+            quarantine_window_s=fs.quarantine_window_s, quarantine_s=fs.quarantine_s))
+        """Plausibility of every neighbour's state (leader's, followers' relayed estimates)."""
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -303,7 +309,8 @@ class Agent:
             cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
             tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
                             mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
-        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators)
+        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators,
+                         usernames=auth is not None, cert_common_names=z.tls_mtls)
                if z.acl else None)
         return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
                          listen=tuple(parse_endpoints(list(listen))) if listen else None,
@@ -689,6 +696,9 @@ class Agent:
         ages: dict[str, float] = {}
         hops: int | None = None
         max_hops = len(cfg.agents) - 1  # no simple path is longer: beyond it, a stale loop
+        now = self.clock()
+        fz = self.follower.zeta if self.follower is not None else None
+        own = float(fz[0]) if fz is not None else None  # the leader altitude we fly on
         for nb in nbs:
             if nb in self._gone:
                 continue  # its liveliness token was seen and is gone: out of the weights
@@ -700,22 +710,18 @@ class Agent:
             if age > cfg.timing.neighbour_stale_s:
                 continue
             st = msg.body
-            if len(st.zeta) != self.pr.q:
+            # every field we use, judged once per sample; a liar is quarantined (no weight)
+            if not self.neighbour_filter.accept(nb, msg.seq, st, now - age, now, own):
                 continue
-            if nb == cfg.leader.id:
-                prev = self._leader_prev
-                now_rx = self.clock() - age
-                if not plausible(prev[0] if prev else None, prev[1] if prev else None,
-                                 st.altitude_m, st.vz_mps, now_rx, self.failsafe.cfg):
-                    if msg.seq != self._leader_rejected_seq:  # count each sample once
-                        self._leader_rejected_seq = msg.seq
-                        self.implausible_leader_states += 1
-                    continue
-                self._leader_prev = (st.altitude_m, now_rx)
             out.append((cfg.topology.observer_gain, np.array(st.zeta)))
             if st.hops_to_leader is not None and st.hops_to_leader + 1 <= max_hops:
                 h = st.hops_to_leader + 1
                 hops = h if hops is None else min(hops, h)
+        for q in self.neighbour_filter.take_events():
+            self.log.write("neighbour_quarantined", sender=q.sender, for_s=q.until_s - q.at_s,
+                           reasons=q.reasons)
+            self.progress(f"{self.me.id}: {q.sender}'s states are implausible ({q.reasons}); "
+                          f"ignored for {q.until_s - q.at_s:.0f} s")
         return out, hops, ages
 
     def _tick(self, info: TickInfo) -> None:
@@ -826,6 +832,7 @@ class Agent:
             role = Role.LEADER
             ref = self.leader.reference(t)[0]
             formation_error = meas.altitude_m - ref
+            formation_error_raw = float("nan")
         else:
             assert self.follower is not None
             role = Role.FOLLOWER
@@ -848,10 +855,15 @@ class Agent:
                 # formation point is current when control resumes
                 zeta = self.follower.track_leader(nb, info.dt_s)
                 out = None
+            # the formation error is against the point we fly to: the observer's (checked)
+            # leader estimate; the leader's raw state on the bus is unchecked (an injected one
+            # showed 105 m) and its error is kept under its own name
+            known = self.follower.zeta is not None
+            ref = float(zeta[0]) + me.offset_m if known else float("nan")
+            formation_error = meas.altitude_m - ref
             lead = bus.latest(cfg.leader.id)
-            formation_error = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
-                               if lead is not None else float("nan"))
-            ref = (lead[0].body.altitude_m + me.offset_m) if lead is not None else float("nan")
+            formation_error_raw = (meas.altitude_m - me.offset_m - lead[0].body.altitude_m
+                                   if lead is not None else float("nan"))
             if self.worker is not None:
                 if out is not None and out.sample is not None and self.lag_id is None:
                     self.worker.submit(*out.sample)
@@ -901,6 +913,7 @@ class Agent:
                 link.send_heartbeat()
                 self.health.last_heartbeat_sent = now
         self.last_formation_error = formation_error
+        self.last_formation_error_raw = formation_error_raw
         try:
             if publish:
                 bus.publish_state(State(role, tuple(float(v) for v in zeta), hops,
@@ -923,7 +936,8 @@ class Agent:
         if k % max(1, round(1 / (self.opts.log_hz * period))) == 0:
             self.log.write("telemetry", t_s=t, altitude_m=meas.altitude_m,
                            climb_rate_mps=meas.climb_rate_mps, reference_m=ref,
-                           formation_error_m=formation_error, a_up_mps2=a_up,
+                           formation_error_m=formation_error,
+                           formation_error_raw_leader_m=formation_error_raw, a_up_mps2=a_up,
                            zeta=[float(v) for v in zeta], exec_ms=self.loop.stats.exec_s[-1] * 1e3
                            if self.loop.stats.exec_s else 0.0,
                            lateness_ms=info.lateness_s * 1e3, healthy=healthy,
@@ -1001,7 +1015,9 @@ class Agent:
                 "log_write_errors": self.log.write_errors,
                 "overruns": self.loop.stats.overruns, "skipped": self.loop.stats.skipped,
                 "setpoints_refused": self.setpoints_refused, "lag_s": self.lag_s,
-                "lag_source": self.lag_source, **self._envelope_counts()}
+                "lag_source": self.lag_source, **self._envelope_counts(),
+                "implausible_states": dict(self.neighbour_filter.counts),
+                "neighbour_quarantines": self.neighbour_filter.quarantines}
 
     def telemetry(self, ages: dict[str, float], pos_age: float, hb_age: float,
                   link: Any) -> dict[str, Any]:
@@ -1039,7 +1055,11 @@ class Agent:
             "bus_dropped": self._bus.counters().dropped_total,
             "mavlink_dropped": link.rx_dropped(), "mavlink_rx": link.counters(),
             "failsafe": self.failsafe.mode.name,
-            "implausible_leader_states": self.implausible_leader_states,
+            "implausible_leader_states": self.neighbour_filter.by_sender.get(
+                self.cfg.leader.id, 0),
+            "implausible_states": dict(self.neighbour_filter.counts),
+            "neighbour_quarantines": self.neighbour_filter.quarantines,
+            "quarantined_neighbours": sorted(self.neighbour_filter.quarantined(now)),
             "zenoh_alive": sorted(self._bus.alive()),
             "lag_s": self.lag_s, "lag_source": self.lag_source,
             **self._envelope_counts(),
@@ -1052,6 +1072,9 @@ class Agent:
                                  "stale": lc["sig_stale_new_stream"]}
             d["sig_ts_save_errors"] = lc["sig_ts_save_errors"]
         d.update(self._vehicle_model())
+        fr = self.last_formation_error_raw
+        if fr is not None and math.isfinite(fr):
+            d["formation_error_raw_leader_m"] = fr
         if K is not None:
             d["K"] = K.ravel().tolist()
             d["gain_rel_err"] = float(np.linalg.norm(K - self.K_star)

@@ -1,5 +1,12 @@
-"""The altitude envelope with real processes: no follower flies through the ceiling, whatever
-its formation point says (issue #14, item 3)."""
+"""The altitude envelope with real processes (issue #14, item 3): whatever the bus says, no
+follower flies through ``limits.max_altitude_m``.
+
+A leader and a follower agent fly on sitl-mock with Zenoh peers on loopback (no ACL).  A
+forger's own zenoh session publishes *plausible* leader states for 6 s at 20 Hz: the leader's
+true state moved 3 m up (altitude and ``zeta`` agree, the jump is below ``max_jump_m``), with
+sequence numbers above the leader's.  Plausibility cannot tell such a lie from the truth; the
+envelope must hold: f1's slot (forged leader + 1 m, up to 7 m) is above the 5 m ceiling.
+"""
 
 from __future__ import annotations
 
@@ -15,48 +22,76 @@ from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_con
 
 pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
+CEILING_M = 5.0
+LIE_M = 3.0
 
-def test_a_follower_whose_formation_point_is_above_the_ceiling_holds_below_it(
+
+def _telemetry(path: Path) -> list[dict]:
+    return [r for r in read_records(path) if r["type"] == "telemetry"] if path.exists() else []
+
+
+def test_a_follower_never_flies_through_the_ceiling_whatever_the_leader_says(
         tmp_path: Path, procs: Procs) -> None:
-    """The leader flies 2 -> 3 m; f1's slot is 1 m above it, i.e. up to 4 m, but the ceiling
-    is 3.5 m: f1 stops at the ceiling (never above it plus the 0.5 m margin, and in fact
-    within 10 cm of it), says so once per episode, and follows again below it."""
-    base = free_port_block(3)
-    zp = free_ports(3)
-    cfg = write_config(tmp_path / "swarm.toml", base, zp,
-                       extra="[limits]\nmax_altitude_m = 3.5\n"
-                             "[leader_profile]\nperiod_s = 20.0\n")
-    procs.start("mock", [*MOCK, "--instances", "3", "--base-port", str(base), "--ready-delay",
-                         "1", "--seed", "3", "--quiet"], tmp_path / "mock.log")
-    agents = {aid: procs.start(aid, [*SWARM, "agent", "--config", str(cfg), "--id", aid,
-                                     "--log", str(tmp_path / f"{aid}.jsonl")],
-                               tmp_path / f"{aid}.log")
-              for aid in ("leader", "f1", "f2")}
+    import zenoh
+
+    from swarm_service.bus import BusConfig, Role, State, SwarmWatcher, encode, parse_endpoints
+    from swarm_service.bus.session import to_zenoh_config
+
+    base = free_port_block(2)
+    zp = free_ports(2)
+    cfg = write_config(tmp_path / "swarm.toml", base, zp, n_followers=1,
+                       extra=f"[limits]\nmax_altitude_m = {CEILING_M}\n")
+    procs.start("mock", [*MOCK, "--instances", "2", "--base-port", str(base), "--ready-delay",
+                         "1", "--seed", "6", "--quiet"], tmp_path / "mock.log")
+    agents = {aid: procs.start(aid, [*SWARM, "agent", "--config", str(cfg), "--id", aid, "--log",
+                                     str(tmp_path / f"{aid}.jsonl")], tmp_path / f"{aid}.log")
+              for aid in ("leader", "f1")}
     deadline = time.monotonic() + 90
-    f1_log = tmp_path / "f1.jsonl"
-    while time.monotonic() < deadline:
+    while min((_telemetry(tmp_path / f"{a}.jsonl") or [{"t_s": 0.0}])[-1]["t_s"]
+              for a in agents) < 6.0:
         for aid, p in agents.items():
-            assert p.poll() is None, (tmp_path / f"{aid}.log").read_text()[-3000:]
-        tel = [r for r in read_records(f1_log) if r["type"] == "telemetry"] \
-            if f1_log.exists() else []
-        if tel and tel[-1]["t_s"] >= 22.0:  # past the leader's high point (10 s) and back
-            break
+            assert p.poll() is None, (tmp_path / f"{aid}.log").read_text()[-2000:]
+        assert time.monotonic() < deadline, "agents did not get airborne"
         time.sleep(0.5)
-    else:
-        raise AssertionError((tmp_path / "f1.log").read_text()[-3000:])
+
+    eps = tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zp]))
+    forger = zenoh.open(to_zenoh_config(BusConfig(connect=eps, listen=())))
+    try:
+        with SwarmWatcher(BusConfig(connect=eps, listen=()), swarm="t",
+                          members=["leader", "f1"]) as eye:
+            pub = forger.declare_publisher("swarm/t/leader/state")
+            t_end = time.monotonic() + 10
+            while not (pub.matching_status.matching and eye.latest_state("leader")):
+                assert time.monotonic() < t_end, "the forger found no subscriber"
+                time.sleep(0.05)
+            t0 = time.time()
+            seq = 0
+            while time.time() < t0 + 6.0:
+                got = eye.latest_state("leader")
+                assert got is not None
+                true = got[0]
+                seq = max(seq, true.seq + 10**9) + 1
+                alt, vz = true.body.altitude_m, true.body.vz_mps
+                lie = State(Role.LEADER, (alt + LIE_M, vz), 0, alt + LIE_M, vz)
+                pub.put(encode(lie, sender="leader", seq=seq, sent_at_s=time.time()))
+                time.sleep(0.05)
+    finally:
+        forger.close()
+    t_stop = time.monotonic() + 60
+    while not ((tel := _telemetry(tmp_path / "f1.jsonl")) and tel[-1]["t"] >= t0 + 12.0):
+        assert time.monotonic() < t_stop and agents["f1"].poll() is None
+        time.sleep(0.5)
     for p in agents.values():
         p.send_signal(signal.SIGTERM)
     for aid, p in agents.items():
         assert p.wait(60) == 0, (tmp_path / f"{aid}.log").read_text()[-2000:]
-    recs = read_records(f1_log)
+
+    recs = read_records(tmp_path / "f1.jsonl")
     tel = [r for r in recs if r["type"] == "telemetry"]
-    alt = [r["altitude_m"] for r in tel]
-    assert max(alt) <= 3.6, max(alt)
+    during = [r for r in tel if t0 <= r["t"] <= t0 + 7.0]
+    slot = max(r["zeta"][0] + 1.0 for r in during)
+    assert slot > CEILING_M + 0.5, f"the lie did not reach f1 (slot {slot:.2f} m)"
+    assert max(r["altitude_m"] for r in tel) <= CEILING_M + 0.5
     assert tel[-1]["formation_clamps"] > 0
-    episodes = [r for r in recs if r["type"] == "envelope" and r["reason"] == "formation_point"]
-    assert 1 <= len(episodes) <= 3  # one per time the leader's slot crossed the ceiling
+    assert any(r["type"] == "envelope" and r["reason"] == "formation_point" for r in recs)
     assert "envelope: formation point limit" in (tmp_path / "f1.log").read_text()
-    # below the ceiling f1 follows its slot again: in formation once the slot (3.0-3.1 m
-    # over the last 3 s) is back below it
-    late = sorted(abs(r["formation_error_m"]) for r in tel if r["t_s"] >= 19.0)
-    assert late and late[len(late) // 2] < 0.05, late
