@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-from sitl_mock.params import PARAM_BY_NAME, ParamError
+from sitl_mock.params import ParamError, param_known
 from sitl_mock.server import ConfigError, MockError, Server, ServerConfig
 from sitl_mock.vehicle import Home
 
@@ -60,7 +60,7 @@ def parse_param(text: str) -> tuple[int | None, str, float]:
     name = name.strip().upper()
     if not eq:
         raise argparse.ArgumentTypeError(f"--param wants [I:]NAME=VALUE, got {text!r}")
-    if name not in PARAM_BY_NAME:
+    if not param_known(name):
         raise argparse.ArgumentTypeError(f"--param: unknown parameter {name!r}")
     try:
         v = float(value)

@@ -31,7 +31,7 @@ import numpy as np
 from pymavlink.dialects.v10 import ardupilotmega as apm1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from sitl_mock.params import PARAM_BY_NAME, PARAM_DEFS, PARAM_INDEX, ParamError
+from sitl_mock.params import PARAM_ALIASES, PARAM_DEFS, PARAM_INDEX, ParamError, param_known
 from sitl_mock.signing import VehicleSigning
 from sitl_mock.vehicle import Frame, Result, Severity, TargetOutcome, Vehicle
 
@@ -189,7 +189,7 @@ class VehicleEndpoint:
         self.instance = instance
         self.links: list[Link] = []
         self.boot_sysid = vehicle.sysid
-        """SYSID_THISMAV as read at boot; like ArduPilot, a change takes effect on restart."""
+        """MAV_SYSID as read at boot; like ArduPilot, a change takes effect on restart."""
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, instance, 7]))
         self.link_drop_until_s = -1.0
         self.heartbeat_drop_until_s = -1.0
@@ -692,6 +692,19 @@ class VehicleEndpoint:
             index,
         )
 
+    def alias_value(self, name: str) -> Any:
+        """PARAM_VALUE under an alias name (SYSID_THISMAV, PSC_D_ACC_P...), in the alias's
+        units. It is not one of the listed parameters, so its index is 65535 (MAVLink's
+        "no index"): a client that asked for it by name gets its answer under that name."""
+        d = PARAM_DEFS[PARAM_INDEX[PARAM_ALIASES[name].primary]]
+        return apm.MAVLink_param_value_message(
+            name.encode(),
+            float(self.vehicle.params.get(name)),
+            int(d.ptype),
+            len(PARAM_DEFS),
+            65535,
+        )
+
     def _on_param_request_list(self, link: Link, msg: Any) -> None:
         if not self._for_us(msg):
             return
@@ -708,19 +721,25 @@ class VehicleEndpoint:
         name = _param_name(msg.param_id)
         if name in PARAM_INDEX:
             self.send(link, self.param_value(PARAM_INDEX[name]))
+        elif name in PARAM_ALIASES:
+            self.send(link, self.alias_value(name))
 
     def _on_param_set(self, link: Link, msg: Any) -> None:
         if not self._for_us(msg):
             return
         name = _param_name(msg.param_id)
-        if name not in PARAM_BY_NAME:
+        if not param_known(name):
             return  # ArduPilot stays silent about unknown parameters
         try:
             self.vehicle.params.set(name, float(msg.param_value))
         except ParamError:
             return  # NaN/inf: ignored, like ArduPilot
-        # the new value goes to every link (ArduPilot broadcasts PARAM_VALUE on change)
-        self.broadcast(self.param_value(PARAM_INDEX[name]))
+        # the new value goes to every link (ArduPilot broadcasts PARAM_VALUE on change); an
+        # alias is also confirmed under its own name to the link that used it
+        primary = PARAM_ALIASES[name].primary if name in PARAM_ALIASES else name
+        self.broadcast(self.param_value(PARAM_INDEX[primary]))
+        if name != primary:
+            self.send(link, self.alias_value(name))
 
     # --- commands
     def _on_command_long(self, link: Link, msg: Any) -> None:

@@ -1,8 +1,27 @@
 """Parameter table of the simulated ArduCopter and its per-instance persistence.
 
-Names, units and defaults follow ArduCopter 4.5 where the parameter exists there (cm, cm/s,
-centidegrees, seconds as ArduPilot uses them); the ``SIM_*`` parameters are the mock's own
-physics and fault-injection knobs (documented in ``sitl_mock/README.md``).
+Names, units and defaults follow ArduCopter V4.7.0-dev, the build the vertical-response traces
+in ``tests/data/sitl-traces/`` were recorded from (cm, cm/s, centidegrees, seconds as ArduPilot
+uses them; SITL's ``copter.parm`` defaults where SITL sets one, e.g. MOT_THST_HOVER 0.39); the
+``SIM_*`` parameters are the mock's own physics and fault-injection knobs (documented in
+``sitl_mock/README.md``).
+
+Aliases (``PARAM_ALIASES``): names a client may know from another version, read and written
+as the parameter they stand for, scaled to their own units; the parameter list (and the
+state file) has the primary names only.
+
+* 4.7 moved the MAVLink ids to ``MAV_SYSID`` / ``MAV_GCS_SYSID`` (ArduCopter/Parameters.cpp,
+  "Move parameters into new MAV_ parameter namespace"): those are primary, ``SYSID_THISMAV`` /
+  ``SYSID_MYGCS`` (4.6 and older) are aliases.
+* The traced 4.7.0-dev still names the position controller ``PSC_POSZ_P``, ``PSC_VELZ_*``,
+  ``PSC_ACCZ_*``, ``PSC_JERK_Z`` (AC_PosControl.cpp var_info; the vehicle reported these in
+  ``params.json``) and the waypoint limits ``WPNAV_*``: those are primary. The 4.7 release
+  renamed them (ArduPilot PRs #31513 and #33843) to ``PSC_D_POS_P``, ``PSC_D_VEL_*``,
+  ``PSC_D_ACC_*`` (P, I, D ×0.1 and IMAX ×0.001: m/s² and throttle fractions instead of cm/s²
+  and ‰), ``PSC_D_VEL_IMAX`` (×0.01, m/s²), ``PSC_D_JERK`` (``PSC_JERK_D`` in between),
+  ``PSC_NE_POS_P`` / ``PSC_NE_VEL_P``, and ``WP_SPD``, ``WP_SPD_UP``, ``WP_SPD_DN``, ``WP_ACC``,
+  ``WP_ACC_Z``, ``WP_RADIUS_M`` in m and m/s: those are aliases. PSC_ACCZ_FF and PSC_ACCZ_PDMX
+  have no alias (their new scaling is not documented in those PRs).
 """
 
 from __future__ import annotations
@@ -48,8 +67,8 @@ def _p(name: str, default: float, ptype: ParamType, doc: str) -> ParamDef:
 I8, I16, I32, F = ParamType.INT8, ParamType.INT16, ParamType.INT32, ParamType.REAL32
 
 PARAM_DEFS: tuple[ParamDef, ...] = (
-    _p("SYSID_THISMAV", 1, I16, "MAVLink system id of this vehicle"),
-    _p("SYSID_MYGCS", 255, I16, "system id of the GCS whose heartbeats keep FS_GCS quiet"),
+    _p("MAV_SYSID", 1, I16, "MAVLink system id of this vehicle (4.6: SYSID_THISMAV)"),
+    _p("MAV_GCS_SYSID", 255, I16, "id of the GCS whose heartbeats keep FS_GCS quiet (SYSID_MYGCS)"),
     _p("FORMAT_VERSION", 120, I16, "eeprom format version (informational)"),
     _p("ARMING_CHECK", 1, I32, "1: run pre-arm checks; 0: skip them"),
     _p("DISARM_DELAY", 10, I8, "s; auto-disarm after this long landed and armed (0: never)"),
@@ -80,10 +99,33 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("RTL_ALT", 1500, I16, "cm; minimum altitude for the return leg of RTL"),
     _p("RTL_SPEED", 0, I16, "cm/s; horizontal RTL speed (0: WPNAV_SPEED)"),
     _p("RTL_ALT_FINAL", 0, I16, "cm; final RTL altitude (0: land)"),
-    _p("PSC_POSZ_P", 1.0, F, "vertical position P gain"),
-    _p("PSC_VELZ_P", 5.0, F, "vertical velocity P gain"),
+    _p("PSC_POSZ_P", 1.0, F, "vertical position P gain [(m/s)/m]"),
+    _p("PSC_VELZ_P", 5.0, F, "vertical velocity P gain [(cm/s/s)/(cm/s)]"),
+    _p("PSC_VELZ_I", 0.0, F, "vertical velocity I gain"),
+    _p("PSC_VELZ_D", 0.0, F, "vertical velocity D gain"),
+    _p("PSC_VELZ_FF", 0.0, F, "vertical velocity feed-forward"),
+    _p("PSC_VELZ_IMAX", 1000.0, F, "cm/s/s; vertical velocity integrator limit"),
+    _p("PSC_VELZ_FLTE", 5.0, F, "Hz; vertical velocity error filter"),
+    _p("PSC_VELZ_FLTD", 5.0, F, "Hz; vertical velocity D-term filter"),
+    _p("PSC_ACCZ_P", 0.5, F, "vertical acceleration P gain [permille throttle per cm/s/s]"),
+    _p("PSC_ACCZ_I", 1.0, F, "vertical acceleration I gain"),
+    _p("PSC_ACCZ_D", 0.0, F, "vertical acceleration D gain"),
+    _p("PSC_ACCZ_FF", 0.0, F, "vertical acceleration feed-forward"),
+    _p("PSC_ACCZ_IMAX", 800.0, F, "permille; vertical acceleration integrator limit"),
+    _p("PSC_ACCZ_FLTT", 0.0, F, "Hz; vertical acceleration target filter (0: off)"),
+    _p("PSC_ACCZ_FLTE", 20.0, F, "Hz; vertical acceleration error filter"),
+    _p("PSC_ACCZ_FLTD", 0.0, F, "Hz; vertical acceleration D-term filter (0: off)"),
+    _p("PSC_ACCZ_PDMX", 0.0, F, "permille; limit of the P+D sum (0: off)"),
+    _p("PSC_JERK_Z", 5.0, F, "m/s/s/s; vertical shaping jerk (capped by the ACCZ filters)"),
     _p("PSC_POSXY_P", 1.0, F, "horizontal position P gain"),
     _p("PSC_VELXY_P", 2.0, F, "horizontal velocity P gain"),
+    _p("MOT_THST_HOVER", 0.39, F, "hover throttle 0..1 (learned with MOT_HOVER_LEARN)"),
+    _p("MOT_HOVER_LEARN", 2, I8, "hover throttle learning: 0 off, 1 learn, 2 learn and save"),
+    _p("MOT_THST_EXPO", 0.65, F, "thrust curve expo the autopilot linearises with"),
+    _p("MOT_SPIN_MIN", 0.15, F, "motor output where thrust starts (0..1)"),
+    _p("MOT_SPIN_MAX", 0.95, F, "motor output of full thrust (0..1)"),
+    _p("MOT_SPIN_ARM", 0.10, F, "motor output when armed on the ground (0..1)"),
+    _p("INS_ACCEL_FILTER", 20, I16, "Hz; accelerometer low-pass (2nd order)"),
     _p("FLTMODE1", 0, I8, "flight mode for switch position 1"),
     _p("SERIAL0_PROTOCOL", 2, I8, "2: MAVLink2"),
     _p("SERIAL0_BAUD", 115, I32, "console baud / 1000 (informational)"),
@@ -118,6 +160,55 @@ PARAM_INDEX: dict[str, int] = {d.name: i for i, d in enumerate(PARAM_DEFS)}
 PARAM_BY_NAME: dict[str, ParamDef] = {d.name: d for d in PARAM_DEFS}
 
 
+@dataclass(frozen=True, slots=True)
+class ParamAlias:
+    """Another name for ``primary``: its value is the primary's times ``scale``."""
+
+    name: str
+    primary: str
+    scale: float = 1.0
+
+
+def _aliases() -> tuple[ParamAlias, ...]:
+    a = [
+        ParamAlias("SYSID_THISMAV", "MAV_SYSID"),
+        ParamAlias("SYSID_MYGCS", "MAV_GCS_SYSID"),
+        ParamAlias("PSC_D_POS_P", "PSC_POSZ_P"),
+        ParamAlias("PSC_D_JERK", "PSC_JERK_Z"),
+        ParamAlias("PSC_JERK_D", "PSC_JERK_Z"),
+        ParamAlias("PSC_NE_POS_P", "PSC_POSXY_P"),
+        ParamAlias("PSC_NE_VEL_P", "PSC_VELXY_P"),
+        ParamAlias("PSC_D_VEL_IMAX", "PSC_VELZ_IMAX", 0.01),
+        ParamAlias("PSC_D_ACC_IMAX", "PSC_ACCZ_IMAX", 0.001),
+        ParamAlias("WP_SPD", "WPNAV_SPEED", 0.01),
+        ParamAlias("WP_SPD_UP", "WPNAV_SPEED_UP", 0.01),
+        ParamAlias("WP_SPD_DN", "WPNAV_SPEED_DN", 0.01),
+        ParamAlias("WP_ACC", "WPNAV_ACCEL", 0.01),
+        ParamAlias("WP_ACC_Z", "WPNAV_ACCEL_Z", 0.01),
+        ParamAlias("WP_RADIUS_M", "WPNAV_RADIUS", 0.01),
+    ]
+    a += [
+        ParamAlias(f"PSC_D_VEL_{s}", f"PSC_VELZ_{s}") for s in ("P", "I", "D", "FF", "FLTE", "FLTD")
+    ]
+    a += [ParamAlias(f"PSC_D_ACC_{s}", f"PSC_ACCZ_{s}", 0.1) for s in ("P", "I", "D")]
+    a += [ParamAlias(f"PSC_D_ACC_{s}", f"PSC_ACCZ_{s}") for s in ("FLTT", "FLTE", "FLTD")]
+    return tuple(a)
+
+
+PARAM_ALIASES: dict[str, ParamAlias] = {a.name: a for a in _aliases()}
+
+
+def canonical_name(name: str) -> str:
+    """The primary name for ``name`` (itself when it is one); unknown names pass through."""
+    alias = PARAM_ALIASES.get(name)
+    return alias.primary if alias is not None else name
+
+
+def param_known(name: str) -> bool:
+    """A primary parameter name or an alias."""
+    return name in PARAM_BY_NAME or name in PARAM_ALIASES
+
+
 class ParamError(ValueError):
     """A parameter name or value that cannot be used."""
 
@@ -143,8 +234,11 @@ class ParamStore:
         self.path = path
         self._defaults = {d.name: d.default for d in PARAM_DEFS}
         for k, v in (defaults or {}).items():
-            self._defaults[k] = coerce(self._def(k), v)
+            d, scale = self._resolve(k)
+            self._defaults[d.name] = coerce(d, v / scale)
         self._values = dict(self._defaults)
+        self._volatile: dict[str, float] = {}
+        """Values changed by the vehicle itself that are not to be saved (``set_volatile``)."""
         self.version = 0
         """Incremented on every change, so users can cache derived values."""
         self.dirty = False
@@ -156,28 +250,53 @@ class ParamStore:
         except KeyError:
             raise ParamError(f"unknown parameter {name!r}") from None
 
+    @staticmethod
+    def _resolve(name: str) -> tuple[ParamDef, float]:
+        """Definition of the primary parameter and the alias's scale (1 for a primary)."""
+        alias = PARAM_ALIASES.get(name)
+        if alias is not None:
+            return PARAM_BY_NAME[alias.primary], alias.scale
+        return ParamStore._def(name), 1.0
+
     def __len__(self) -> int:
         return len(PARAM_DEFS)
 
     def __iter__(self) -> Iterator[tuple[int, ParamDef, float]]:
         for i, d in enumerate(PARAM_DEFS):
-            yield i, d, self._values[d.name]
+            yield i, d, self._volatile.get(d.name, self._values[d.name])
 
     def __contains__(self, name: object) -> bool:
-        return name in PARAM_BY_NAME
+        return isinstance(name, str) and param_known(name)
 
     def get(self, name: str) -> float:
-        self._def(name)
-        return self._values[name]
+        """Value of a parameter, or of an alias in the alias's units."""
+        d, scale = self._resolve(name)
+        return self._volatile.get(d.name, self._values[d.name]) * scale
 
     def set(self, name: str, value: float) -> float:
-        """Set and return the stored value; raises ParamError for unknown names or NaN/inf."""
-        v = coerce(self._def(name), value)
-        if self._values[name] != v:
-            self._values[name] = v
+        """Set and return the stored value (in the units of ``name``, which may be an alias);
+        raises ParamError for unknown names or NaN/inf."""
+        d, scale = self._resolve(name)
+        if not math.isfinite(value):
+            raise ParamError(f"{name}: value must be finite, got {value}")
+        v = coerce(d, value / scale)
+        live = self._volatile.pop(d.name, None)
+        if self._values[d.name] != v or (live is not None and live != v):
             self.version += 1
+        if self._values[d.name] != v:
+            self._values[d.name] = v
             self.dirty = True
-        return v
+        return v * scale
+
+    def set_volatile(self, name: str, value: float) -> None:
+        """A value the vehicle changed by itself (a learned MOT_THST_HOVER): read back by
+        ``get`` and PARAM_REQUEST_*, but not saved, like an AP_Param ``set`` without ``save``.
+        A later ``set`` of the parameter replaces it."""
+        d, scale = self._resolve(name)
+        v = coerce(d, value / scale)
+        if self._volatile.get(d.name, self._values[d.name]) != v:
+            self._volatile[d.name] = v
+            self.version += 1
 
     def load(self) -> None:
         """Read saved values; a missing file is a fresh vehicle, a corrupt one is an error."""
@@ -190,8 +309,11 @@ class ParamStore:
         if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
             raise ParamError(f"parameter file {self.path} has no 'params' table")
         for k, v in data["params"].items():
-            if k in PARAM_BY_NAME and isinstance(v, int | float):
-                self._values[k] = coerce(PARAM_BY_NAME[k], float(v))
+            if param_known(k) and isinstance(v, int | float) and math.isfinite(v):
+                # older state files may use an alias (SYSID_THISMAV before 4.7)
+                d, scale = self._resolve(k)
+                self._values[d.name] = coerce(d, float(v) / scale)
+        self._volatile.clear()
         self.version += 1
 
     def save(self) -> None:

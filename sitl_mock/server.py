@@ -52,7 +52,7 @@ class ServerConfig:
     instances: int = 1
     base_port: int = 5760
     sysid_base: int | None = None
-    """None: SYSID_THISMAV = 1 + I unless the state dir says otherwise; set: it wins."""
+    """None: MAV_SYSID = 1 + I unless the state dir says otherwise; set: it wins."""
     speedup: float = 1.0
     home: Home = field(default_factory=Home)
     udp_out: tuple[str, int] | None = None
@@ -150,10 +150,10 @@ class Server:
         cfg = self.cfg
         sysid = (1 if cfg.sysid_base is None else cfg.sysid_base) + i
         path = None if cfg.state_dir is None else cfg.state_dir / f"instance{i}" / "params.json"
-        store = ParamStore(defaults={"SYSID_THISMAV": sysid}, path=path)
+        store = ParamStore(defaults={"MAV_SYSID": sysid}, path=path)
         store.load()
         if cfg.sysid_base is not None:
-            store.set("SYSID_THISMAV", sysid)
+            store.set("MAV_SYSID", sysid)
         if cfg.ready_delay_s is not None:
             store.set("SIM_ARM_DELAY", cfg.ready_delay_s)
         for inst, name, value in cfg.param_overrides:

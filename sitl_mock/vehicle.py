@@ -24,7 +24,7 @@ GCS_Mavlink.cpp, GCS_Common.cpp, AP_Arming_Copter.cpp, events.cpp, land_detector
 * on the ground, GUIDED targets do not lift the vehicle: only NAV_TAKEOFF does;
 * the land detector needs ~1 s on the ground with low thrust; LAND disarms on touchdown, other
   modes after DISARM_DELAY s landed;
-* GCS failsafe: FS_GCS_ENABLE != 0, heartbeats from SYSID_MYGCS seen once and then missing for
+* GCS failsafe: FS_GCS_ENABLE != 0, heartbeats from MAV_GCS_SYSID seen once and then missing for
   FS_GCS_TIMEOUT s → disarm if landed, else RTL or LAND by FS_GCS_ENABLE (FS_OPTIONS bits 3, 4
   continue landing / pilot modes).
 """
@@ -330,7 +330,7 @@ class Vehicle:
 
     @property
     def sysid(self) -> int:
-        return int(self.params.get("SYSID_THISMAV"))
+        return int(self.params.get("MAV_SYSID"))
 
     # ------------------------------------------------------------------ status
     def send_text(self, severity: Severity, text: str) -> None:
@@ -472,7 +472,9 @@ class Vehicle:
         return self.set_mode(Mode.RTL)
 
     def gcs_heartbeat(self, sysid: int) -> None:
-        if sysid == int(self.params.get("SYSID_MYGCS")):
+        """A HEARTBEAT from ``sysid``: only MAV_GCS_SYSID's keep the GCS failsafe quiet
+        (GCS_MAVLINK::handle_heartbeat → sysid_gcs_last_seen, GCS_Common.cpp)."""
+        if sysid == int(self.params.get("MAV_GCS_SYSID")):
             self.gcs_last_seen_s = self.time_s
 
     def rc_override(self, throttle_pwm: int) -> None:

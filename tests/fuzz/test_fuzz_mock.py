@@ -51,7 +51,7 @@ HANDLED = (
 #: Commands the mock implements (plus two it does not), so random COMMAND_* reach them.
 COMMANDS = (11, 20, 21, 22, 176, 183, 246, 300, 400, 410, 511, 512, 520, 0, 65535)
 #: Parameters whose fuzzing would only make the link itself unusable (as on ArduPilot).
-LINK_PARAMS = {"SYSID_THISMAV", "SIM_LOSS_PCT", "SIM_LINK_DROP_S", "SIM_LAT_MS", "SIM_JIT_MS"}
+LINK_PARAMS = {"MAV_SYSID", "SIM_LOSS_PCT", "SIM_LINK_DROP_S", "SIM_LAT_MS", "SIM_JIT_MS"}
 PARAM_NAMES = [d.name for d in PARAM_DEFS if d.name not in LINK_PARAMS]
 
 

@@ -428,7 +428,8 @@ def test_parameters_list_read_set(server: MakeServer, connect: Connect) -> None:
         got[pv.param_index] = pv.param_id
     names = set(got.values())
     for n in (
-        "SYSID_THISMAV",
+        "MAV_SYSID",
+        "MAV_GCS_SYSID",
         "GUID_TIMEOUT",
         "FS_GCS_ENABLE",
         "FS_GCS_TIMEOUT",
@@ -455,6 +456,31 @@ def test_parameters_list_read_set(server: MakeServer, connect: Connect) -> None:
     c.m.mav.param_set_send(c.target_system, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32)
     assert c.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5) is None
     assert srv.instances[0].vehicle.params.get("GUID_TIMEOUT") == 1.5
+
+
+def test_old_and_renamed_parameter_names_read_and_write_as_aliases(
+    server: MakeServer, connect: Connect
+) -> None:
+    srv = server()
+    c = connect(port(srv))
+    c.heartbeat()
+    # 4.6's SYSID_THISMAV is 4.7's MAV_SYSID, answered under the name asked for
+    c.m.mav.param_request_read_send(c.target_system, 1, b"SYSID_THISMAV", -1)
+    pv = c.wait("PARAM_VALUE", lambda m: m.param_id == "SYSID_THISMAV")
+    assert pv.param_value == 1.0 and pv.param_index == 65535
+    # the released 4.7's PSC_D_ACC_P is PSC_ACCZ_P in m/s² and throttle fractions (×0.1)
+    c.m.mav.param_request_read_send(c.target_system, 1, b"PSC_D_ACC_P", -1)
+    assert c.wait("PARAM_VALUE", lambda m: m.param_id == "PSC_D_ACC_P").param_value == (
+        pytest.approx(0.05)
+    )
+    # writing an alias sets the parameter; every link hears the primary name
+    c.m.mav.param_set_send(c.target_system, 1, b"SYSID_MYGCS", 42.0, mav.MAV_PARAM_TYPE_INT16)
+    assert c.wait("PARAM_VALUE", lambda m: m.param_id == "MAV_GCS_SYSID").param_value == 42.0
+    assert c.wait("PARAM_VALUE", lambda m: m.param_id == "SYSID_MYGCS").param_value == 42.0
+    c.m.mav.param_set_send(c.target_system, 1, b"WP_ACC_Z", 1.5, mav.MAV_PARAM_TYPE_REAL32)
+    assert c.wait("PARAM_VALUE", lambda m: m.param_id == "WPNAV_ACCEL_Z").param_value == 150.0
+    params = srv.instances[0].vehicle.params
+    assert params.get("MAV_GCS_SYSID") == 42.0 and params.get("WPNAV_ACCEL_Z") == 150.0
 
 
 def test_parameters_persist_across_restart(server: Any, connect: Connect, state_dir: Path) -> None:
