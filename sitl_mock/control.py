@@ -1,26 +1,23 @@
-"""The simulated autopilot's inner loops: targets in, roll/pitch/thrust out (NED, SI).
+"""The simulated autopilot's horizontal loops: targets in, a north/east acceleration and lean
+angles out (NED, SI). The vertical channel is ArduCopter's own, in ``sitl_mock/vertical.py``.
 
-Shaped after ArduCopter's AC_PosControl, much simplified:
+Shaped after ArduCopter's AC_PosControl NE axes, much simplified:
 
-* position target → velocity demand ``v = Kp_pos (p* - p)`` limited to the climb, descent and
-  horizontal speed limits (PILOT_SPEED_UP/DN, WPNAV_SPEED*);
-* the velocity target is slewed at the acceleration limits (WPNAV_ACCEL, WPNAV_ACCEL_Z) and
-  integrated into a reference position, so that a velocity command of zero (brake, GUID_TIMEOUT)
-  stops the vehicle at the acceleration limit and then holds where it stopped;
-* velocity PI → acceleration demand (the integrator takes up mass errors and steady wind);
-* acceleration demand → thrust vector ``F b3 = m (g e_d - a)`` with tilt limited to ANGLE_MAX,
-  vertical given priority, thrust limited to ``[0, F_max]``.
+* position target → velocity demand ``v = Kp_pos (p* - p)`` limited to the horizontal speed
+  limit (WPNAV_SPEED);
+* the velocity target is slewed at the acceleration limit (WPNAV_ACCEL) and integrated into a
+  reference position, so that a velocity command of zero (brake, GUID_TIMEOUT) stops the
+  vehicle at the acceleration limit and then holds where it stopped;
+* velocity PI → acceleration demand (the integrator takes up steady wind);
+* acceleration demand → lean angles with the tilt limited to ANGLE_MAX (``lean_angles``).
 
-An acceleration target skips the first three stages: ``F_z = m (g - a_up)`` exactly as the
-paper's model expects, with the autopilot's nominal mass (it does not know a payload change).
+``PosVelController`` still has a vertical axis (``axes``), which the vehicle no longer uses.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-from sitl_mock.physics import Command
 
 Vec3 = tuple[float, float, float]
 
@@ -57,56 +54,25 @@ def _slew(current: float, target: float, rate: float, dt: float) -> float:
     return current + _clamp(target - current, -step, step)
 
 
-def accel_to_command(
-    accel_ned: Vec3,
-    yaw_rad: float,
-    mass_kg: float,
-    gravity_m_s2: float,
-    thrust_max_n: float,
-    angle_max_rad: float,
-) -> Command:
-    """Thrust and tilt that produce ``accel_ned`` (drag ignored), tilt and thrust limited."""
-    fx = -mass_kg * accel_ned[0]
-    fy = -mass_kg * accel_ned[1]
-    fz = mass_kg * (gravity_m_s2 - accel_ned[2])  # vertical thrust component, up-positive
-    if fz < 1e-3 * mass_kg * gravity_m_s2:
-        # asked to fall faster than gravity: cut thrust, level (the airframe cannot pull down)
-        return Command(thrust_n=0.0, roll_rad=0.0, pitch_rad=0.0, yaw_rad=yaw_rad)
-    fz = min(fz, thrust_max_n)
-    h = math.hypot(fx, fy)
-    h_max = fz * math.tan(angle_max_rad)
-    # vertical has priority: horizontal gets what is left of the thrust and of the tilt
-    h_max = min(h_max, math.sqrt(max(thrust_max_n * thrust_max_n - fz * fz, 0.0)))
-    if h > h_max and h > 0.0:
-        fx, fy = fx * h_max / h, fy * h_max / h
-    thrust = math.sqrt(fx * fx + fy * fy + fz * fz)
+def lean_angles(
+    accel_ne: tuple[float, float], yaw_rad: float, gravity_m_s2: float, angle_max_rad: float
+) -> tuple[float, float]:
+    """Roll and pitch [rad] for a horizontal acceleration demand [m/s², north, east], as
+    AC_PosControl::accel_NE_mss_to_lean_angles_rad (the thrust vector keeps gravity as its
+    vertical part; the throttle's angle boost makes up the lost lift). The demand is first
+    limited to ``g·tan(angle_max)`` (AC_PosControl limits the NE acceleration to the lean
+    angle)."""
+    an, ae = accel_ne
+    a_max = gravity_m_s2 * math.tan(angle_max_rad)
+    h = math.hypot(an, ae)
+    if h > a_max > 0.0:
+        an, ae = an * a_max / h, ae * a_max / h
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    bx = (cy * fx + sy * fy) / thrust  # body-heading frame: forward, right, down
-    by = (-sy * fx + cy * fy) / thrust
-    bz = fz / thrust
-    roll = math.asin(_clamp(-by, -1.0, 1.0))
-    pitch = math.atan2(bx, bz)
-    return Command(
-        thrust_n=min(thrust, thrust_max_n), roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw_rad
-    )
-
-
-def attitude_to_command(
-    roll_rad: float,
-    pitch_rad: float,
-    yaw_rad: float,
-    accel_down_m_s2: float,
-    mass_kg: float,
-    gravity_m_s2: float,
-    thrust_max_n: float,
-    angle_max_rad: float,
-) -> Command:
-    """Given attitude, with the (tilt-boosted) thrust for vertical acceleration ``accel_down``."""
-    r = _clamp(roll_rad, -angle_max_rad, angle_max_rad)
-    p = _clamp(pitch_rad, -angle_max_rad, angle_max_rad)
-    fz = mass_kg * (gravity_m_s2 - accel_down_m_s2)
-    thrust = _clamp(fz / max(math.cos(r) * math.cos(p), 0.1), 0.0, thrust_max_n)
-    return Command(thrust_n=thrust, roll_rad=r, pitch_rad=p, yaw_rad=yaw_rad)
+    forward = an * cy + ae * sy
+    right = -an * sy + ae * cy
+    pitch = math.atan(-forward / gravity_m_s2)
+    roll = math.atan(right * math.cos(pitch) / gravity_m_s2)
+    return roll, pitch
 
 
 class PosVelController:

@@ -7,12 +7,21 @@ Nothing here reads a clock, a socket or a file. ``step`` takes an explicit ``dt`
 Vertical model (paper, eqs. 35-37): ``m dV_z/dt = F_c - m g`` with ``F_c = 4 k_f ω²``,
 ``m = 0.08 kg`` and ``k_f = 3.1e-8 N/(rad/s)²``. The paper flies at ``ω = 22000 rpm``, which gives
 ``F_c = 0.658 N`` — less than the weight ``m g = 0.785 N`` — so that figure cannot be the rotor
-limit. We take ``ω_max = 35000 rpm`` (3665 rad/s), giving ``F_max = 1.666 N ≈ 2.1 m g``: a usual
-thrust-to-weight ratio for a small quad, with room to climb and to reject gusts.
+limit. We take ``ω_max = 39760 rpm`` (4164 rad/s), giving ``F_max = 2.150 N = 2.74 m g``: the
+thrust-to-weight of the ArduCopter SITL quad the mock stands for, whose autopilot learns a hover
+throttle of 0.365 (``tests/data/sitl-traces/params.json``: MOT_THST_HOVER 0.39 → 0.365); with
+the same ratio the mock's autopilot learns the same hover throttle, and its acceleration loop
+has the same gain (``g/hover`` m/s² per unit of throttle).
+
+Rotor (``rotor_thrust``): like SITL's motor model (libraries/SITL/SIM_Motor.cpp), thrust is
+``F_max·((1-e)c + e c²)`` in the ESC command ``c`` = the motor output mapped from
+[spin_min, spin_max] to [0, 1], with the frame's e = 0.65, spin 0.15..0.95; an autopilot that
+linearises with the same MOT_THST_EXPO / MOT_SPIN_* gets thrust = throttle·F_max.
 
 What a real vehicle adds to the paper's double integrator:
 
-* thrust limits ``0 ≤ F ≤ F_max`` and a first-order actuator lag ``τ_T dF/dt = F_cmd - F``;
+* thrust limits ``0 ≤ F ≤ F_max`` and a first-order actuator lag ``τ_T dF/dt = F_cmd - F``
+  (SITL's motors have none; the mock keeps a short one, SIM_ACT_TAU = 0.02 s);
 * a first-order attitude lag ``τ_att`` towards the commanded roll and pitch (the inner attitude
   loop of the autopilot is not simulated further) and a slew-limited yaw;
 * drag on the air-relative velocity, linear plus quadratic: ``-(c1 + c2 |v_air|) v_air``;
@@ -38,7 +47,7 @@ PAPER_KF = 3.1e-8
 """Rotor thrust coefficient k_f of the paper [N/(rad/s)²]; thrust of the quad is 4·k_f·ω²."""
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
-DEFAULT_RPM_MAX = 35000.0
+DEFAULT_RPM_MAX = 39760.0
 
 
 def thrust_from_omega(omega_rad_s: float, k_f: float = PAPER_KF) -> float:
@@ -59,7 +68,7 @@ class PhysicsParams:
     k_f: float = PAPER_KF
     rpm_max: float = DEFAULT_RPM_MAX
     gravity_m_s2: float = GRAVITY_M_S2
-    thrust_tau_s: float = 0.05
+    thrust_tau_s: float = 0.02
     attitude_tau_s: float = 0.08
     yaw_rate_max_rad_s: float = math.radians(90.0)
     drag_lin_n_per_m_s: float = 0.02
@@ -67,6 +76,12 @@ class PhysicsParams:
     wind_steady_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_max_m_s: float = 0.2
     gust_tc_s: float = 2.0
+    rotor_spin_min: float = 0.15
+    """Motor output where the rotors start to give thrust (SITL frame default)."""
+    rotor_spin_max: float = 0.95
+    """Motor output of full thrust ``F_max`` (SITL frame default)."""
+    rotor_expo: float = 0.65
+    """Thrust curve ``(1-e)c + e c²`` of the rotors (SITL frame ``propExpo``)."""
 
     @property
     def thrust_max_n(self) -> float:
@@ -76,6 +91,16 @@ class PhysicsParams:
     @property
     def weight_n(self) -> float:
         return self.mass_kg * self.gravity_m_s2
+
+
+def rotor_thrust(actuator: float, p: PhysicsParams) -> float:
+    """Total rotor thrust [N] for motor output ``actuator`` (0..1), SITL's motor curve:
+    ``c = (actuator - spin_min)/(spin_max - spin_min)`` clipped to [0, 1], thrust
+    ``F_max·((1-e)c + e c²)`` (libraries/SITL/SIM_Motor.cpp: pwm_to_command, calc_thrust)."""
+    span = max(p.rotor_spin_max - p.rotor_spin_min, 1e-6)
+    c = min(max((actuator - p.rotor_spin_min) / span, 0.0), 1.0)
+    e = p.rotor_expo
+    return p.thrust_max_n * ((1.0 - e) * c + e * c * c)
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,8 +19,13 @@ GCS_Mavlink.cpp, GCS_Common.cpp, AP_Arming_Copter.cpp, events.cpp, land_detector
   combination of ignore bits → stop and hold (``init(true)``); each group (pos, vel, accel)
   is used only when all three of its bits are clear; the force bit with accel is ignored;
 * velocity, acceleration and attitude targets expire after GUID_TIMEOUT: velocity and accel
-  go to zero (the vehicle brakes to a hover and holds), attitude levels with zero climb;
-  position targets persist;
+  go to zero (the vehicle brakes to a hover and holds, in the same sub-mode: accel_control_run
+  then calls input_vel_accel_U with zero), attitude levels with zero climb; position targets
+  persist;
+* the vertical channel of every mode is ArduCopter's (``sitl_mock/vertical.py``): the mode
+  feeds AC_PosControl's U axis (input_accel_U, input_vel_accel_U, input_pos_vel_accel_U or a
+  position), whose cascade gives the throttle; a new GUIDED sub-mode or flight mode starts it
+  with init_U_controller; the hover throttle is learned (MOT_HOVER_LEARN);
 * on the ground, GUIDED targets do not lift the vehicle: only NAV_TAKEOFF does;
 * the land detector needs ~1 s on the ground with low thrust; LAND disarms on touchdown, other
   modes after DISARM_DELAY s landed;
@@ -39,8 +44,18 @@ from enum import IntEnum
 import numpy as np
 
 from sitl_mock import physics
-from sitl_mock.control import Limits, PosVelController, accel_to_command, attitude_to_command
+from sitl_mock.control import Limits, PosVelController, lean_angles
 from sitl_mock.params import ParamStore
+from sitl_mock.shaping import LowPass2p, is_zero
+from sitl_mock.vertical import (
+    THROTTLE_CUTOFF_HZ,
+    Motors,
+    PosControlU,
+    VerticalGains,
+    pilot_desired_throttle,
+    throttle_boosted,
+    thrust_to_actuator,
+)
 
 Vec3 = tuple[float, float, float]
 
@@ -170,6 +185,8 @@ class GuidedTarget:
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     thrust: float = 0.5
+    use_thrust: bool = False
+    """SET_ATTITUDE_TARGET thrust is a throttle (GUID_OPTIONS bit 3), not a climb rate."""
     updated_s: float = 0.0
     timed_out: bool = False
 
@@ -217,6 +234,19 @@ def _rot_body_to_ned(x: float, y: float, yaw: float) -> tuple[float, float]:
     return c * x - s * y, s * x + c * y
 
 
+def _propagate(x: Vec3, rate: Vec3, rate2: Vec3 | None, dt: float) -> Vec3:
+    """``x + rate·dt (+ rate2·dt²/2)`` per axis (AP_Math update_pos_vel_accel / update_vel_accel
+    with no limit)."""
+    if rate2 is None:
+        return (x[0] + rate[0] * dt, x[1] + rate[1] * dt, x[2] + rate[2] * dt)
+    h = 0.5 * dt * dt
+    return (
+        x[0] + rate[0] * dt + rate2[0] * h,
+        x[1] + rate[1] * dt + rate2[1] * h,
+        x[2] + rate[2] * dt + rate2[2] * h,
+    )
+
+
 def quaternion_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
     """(w, x, y, z) → (roll, pitch, yaw) [rad], ZYX convention as in MAVLink."""
     w, x, y, z = q
@@ -232,6 +262,12 @@ class _Derived:
     sensor: physics.SensorParams
     limits: Limits
     nominal_mass_kg: float
+    z_auto: tuple[float, float, float]
+    """Vertical shaping limits of the auto modes: WPNAV_SPEED_DN, _UP [m/s], WPNAV_ACCEL_Z."""
+    z_pilot: tuple[float, float, float]
+    """... and of the pilot modes: PILOT_SPEED_DN (or _UP), PILOT_SPEED_UP, PILOT_ACCEL_Z."""
+    spin: tuple[float, float, float, float]
+    """MOT_SPIN_MIN, MOT_SPIN_MAX, MOT_THST_EXPO, MOT_SPIN_ARM."""
     version: int = -1
 
 
@@ -261,6 +297,16 @@ class Vehicle:
         self._disarm_timer_s = 0.0
         self.target = GuidedTarget()
         self.ctrl = PosVelController()
+        """Horizontal position/velocity loops (the vertical axis is ``zctl``)."""
+        self.zctl = PosControlU()
+        """ArduCopter's vertical position controller (AC_PosControl U axis)."""
+        self.motors = Motors(params.get("MOT_THST_HOVER"))
+        self._hover_written = params.get("MOT_THST_HOVER")
+        self._hover_push_s = 0.0
+        self._zlim: tuple[float, float, float] | None = None
+        self._accel_filter: LowPass2p | None = None
+        self.accel_up_meas_m_s2 = 0.0
+        """Vertical acceleration as the IMU measures it after INS_ACCEL_FILTER [m/s², up]."""
         self.last_cmd = physics.Command()
         self.outbox: deque[tuple[Severity, str]] = deque(maxlen=64)
         self.counters = Counters()
@@ -315,12 +361,42 @@ class Vehicle:
         self._pilot_dn_m_s = max(dn, 0.1)
         self.ctrl.gains = replace(
             self.ctrl.gains,
-            kp_pos_z=p.get("PSC_POSZ_P"),
-            kp_vel_z=p.get("PSC_VELZ_P"),
             kp_pos_xy=p.get("PSC_POSXY_P"),
             kp_vel_xy=p.get("PSC_VELXY_P"),
         )
-        return _Derived(phys, sensor, limits, max(m0, 1e-3), p.version)
+        self.zctl.configure(
+            VerticalGains(
+                pos_p=max(p.get("PSC_POSZ_P"), 0.0),
+                vel_p=p.get("PSC_VELZ_P"),
+                vel_i=p.get("PSC_VELZ_I"),
+                vel_d=p.get("PSC_VELZ_D"),
+                vel_ff=p.get("PSC_VELZ_FF"),
+                vel_imax_cm_s2=p.get("PSC_VELZ_IMAX"),
+                vel_flte_hz=p.get("PSC_VELZ_FLTE"),
+                vel_fltd_hz=p.get("PSC_VELZ_FLTD"),
+                acc_p=p.get("PSC_ACCZ_P"),
+                acc_i=p.get("PSC_ACCZ_I"),
+                acc_d=p.get("PSC_ACCZ_D"),
+                acc_ff=p.get("PSC_ACCZ_FF"),
+                acc_imax=p.get("PSC_ACCZ_IMAX"),
+                acc_fltt_hz=p.get("PSC_ACCZ_FLTT"),
+                acc_flte_hz=p.get("PSC_ACCZ_FLTE"),
+                acc_fltd_hz=p.get("PSC_ACCZ_FLTD"),
+                acc_pdmx=p.get("PSC_ACCZ_PDMX"),
+                jerk_max_m_s3=max(p.get("PSC_JERK_Z"), 0.1),
+            )
+        )
+        self._zlim = None  # re-apply the shaping limits (the jerk cap depends on the gains)
+        hover = p.get("MOT_THST_HOVER")
+        if hover != self._hover_written:  # a client set it: the autopilot takes the new value
+            self.motors.hover = min(max(hover, 0.125), 0.6875)
+            self._hover_written = hover
+        z_auto = (limits.speed_dn_m_s, limits.speed_up_m_s, limits.accel_z_m_s2)
+        z_pilot = (self._pilot_dn_m_s, self._pilot_up_m_s, max(p.get("PILOT_ACCEL_Z") / 100.0, 0.5))
+        spin_min = min(max(p.get("MOT_SPIN_MIN"), 0.0), 0.9)
+        spin_max = min(max(p.get("MOT_SPIN_MAX"), spin_min + 0.05), 1.0)
+        spin = (spin_min, spin_max, p.get("MOT_THST_EXPO"), max(p.get("MOT_SPIN_ARM"), 0.0))
+        return _Derived(phys, sensor, limits, max(m0, 1e-3), z_auto, z_pilot, spin, p.version)
 
     @property
     def derived(self) -> _Derived:
@@ -378,10 +454,21 @@ class Vehicle:
         self._enter_mode(mode)
         return Result.ACCEPTED
 
+    def _init_z(self, throttle: float | None = None) -> None:
+        """AC_PosControl::init_U_controller at the vehicle's state: a flight mode or a GUIDED
+        sub-mode starts (ModeGuided::pva_control_start), or a takeoff begins. ``throttle``
+        is the throttle to continue from (default: the last one asked for)."""
+        s = self.state
+        thr = self.zctl.throttle_in if throttle is None else throttle
+        self.zctl.init(
+            s.altitude_m, -s.vel_ned_m_s[2], self.accel_up_meas_m_s2, thr, self.motors.hover
+        )
+
     def _enter_mode(self, mode: Mode) -> None:
         self.mode = mode
         s = self.state
         self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
+        self._init_z()
         self.target = GuidedTarget(updated_s=self.time_s)
         if mode == Mode.GUIDED:
             self._guided_hold()
@@ -396,6 +483,7 @@ class Vehicle:
             kind=TargetKind.VEL, vel_ned_m_s=(0.0, 0.0, 0.0), updated_s=self.time_s, timed_out=True
         )
         self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
+        self._init_z()
 
     def _prearm_failure(self) -> str | None:
         if self.params.get("ARMING_CHECK") == 0:
@@ -422,6 +510,8 @@ class Vehicle:
         self._disarm_timer_s = 0.0
         self.home_ned_m = self.state.pos_ned_m
         self.ctrl.reset(self.state.pos_ned_m, self.state.vel_ned_m_s, keep_integrator=False)
+        self.motors.reset(0.0)
+        self._init_z(throttle=0.0)
         if self.mode == Mode.GUIDED:
             self._guided_hold()
         return Result.ACCEPTED
@@ -434,6 +524,11 @@ class Vehicle:
             return Result.FAILED
         self.armed = False
         self.land_complete = self.state.on_ground
+        self.motors.reset(0.0)
+        # AP_MotorsMulticopter::save_params_on_disarm: a learned hover throttle is kept
+        if int(self.params.get("MOT_HOVER_LEARN")) == 2:
+            self.params.set("MOT_THST_HOVER", self.motors.hover)
+            self._hover_written = self.params.get("MOT_THST_HOVER")
         if reason:
             self.send_text(Severity.INFO, f"Disarming motors: {reason}")
         return Result.ACCEPTED
@@ -457,6 +552,9 @@ class Vehicle:
         self._landed_timer_s = 0.0
         s = self.state
         self.ctrl.reset(s.pos_ned_m, (0.0, 0.0, 0.0))
+        # the motors are spooled up to the hover throttle as the climb starts (the mock skips
+        # ArduCopter's spool-up sequence)
+        self._init_z(throttle=self.motors.hover)
         home_d = self.home_ned_m[2]
         self.target = GuidedTarget(
             kind=TargetKind.TAKEOFF,
@@ -584,7 +682,10 @@ class Vehicle:
             updated_s=self.time_s,
         )
         if prev_kind != kind:
+            # a new sub-mode: ModeGuided::*_control_start → pva_control_start → init_U_controller
+            # (a timed-out acceleration target is still the Accel sub-mode: no restart)
             self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
+            self._init_z()
         return self._count(TargetOutcome.ACCEPTED)
 
     def global_to_ned(self, lat_deg: float, lon_deg: float, alt_m: float, frame: int) -> Vec3:
@@ -666,6 +767,7 @@ class Vehicle:
                 (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
             )
         prev_kind = self.target.kind
+        use_thrust = bool(int(self.params.get("GUID_OPTIONS")) & 8)
         self.target = GuidedTarget(
             kind=TargetKind.ANGLE,
             roll_rad=roll,
@@ -673,10 +775,12 @@ class Vehicle:
             yaw_rad=yaw,
             yaw_rate_rad_s=0.0 if rate_ignore else body_yaw_rate,
             thrust=min(max(thrust, -1.0), 1.0),
+            use_thrust=use_thrust,
             updated_s=self.time_s,
         )
         if prev_kind != TargetKind.ANGLE:
             self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
+            self._init_z()
         return self._count(TargetOutcome.ACCEPTED)
 
     # ------------------------------------------------------------------ simulation
@@ -709,14 +813,25 @@ class Vehicle:
             if t.kind == TargetKind.POSVEL:
                 t.kind = TargetKind.POS  # position persists; velocity/accel feed-forward drop
             elif t.kind == TargetKind.ANGLE:
+                # ModeGuided::angle_control_run: level, zero climb rate; a thrust target
+                # becomes a climb-rate one on a freshly started vertical controller
                 t.roll_rad = t.pitch_rad = 0.0
                 t.yaw_rate_rad_s = 0.0
                 t.thrust = 0.5
+                if t.use_thrust:
+                    t.use_thrust = False
+                    self._init_z()
+            elif t.kind == TargetKind.ACCEL:
+                # ModeGuided::accel_control_run: velocity and acceleration go to zero through
+                # input_vel_accel_U (braking at WPNAV_ACCEL_Z), still in the Accel sub-mode
+                t.accel_ned_m_s2 = (0.0, 0.0, 0.0)
+                t.yaw_rate_rad_s = 0.0
+                self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
             else:
                 t.kind = TargetKind.VEL  # brake to a hover, then hold
                 t.vel_ned_m_s = (0.0, 0.0, 0.0)
+                t.accel_ned_m_s2 = (0.0, 0.0, 0.0)
                 t.yaw_rate_rad_s = 0.0
-                self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
         self._check_gcs_failsafe()
 
     def _check_gcs_failsafe(self) -> None:
@@ -755,21 +870,41 @@ class Vehicle:
             self._enter_mode(Mode.RTL if self.ekf_ready else Mode.LAND)
 
     def _flight_command(self, dt: float) -> tuple[physics.Command, bool]:
-        """Inner-loop command for this step and whether the vehicle is trying to descend."""
+        """Inner-loop command for this step and whether the vehicle is trying to descend.
+
+        Each mode gives the horizontal loops (``ctrl``, north/east only) their target and the
+        vertical controller (``zctl``, ArduCopter's U axis) its input; the throttle comes
+        from ``zctl`` (or straight from the stick / a thrust target) and goes through the
+        motors' throttle path to the rotors."""
         d = self.derived
         s = self.state
         pos, vel = s.pos_ned_m, s.vel_ned_m_s
         lim = d.limits
-        g = d.phys.gravity_m_s2
-        tmax = d.phys.thrust_max_n
-        m = d.nominal_mass_kg
+        zc = self.zctl
+        xy = (True, True, False)
         yaw_cmd = s.yaw_rad
         mode = self.mode
         t = self.target
-        accel: Vec3 | None = None
+        zlim = d.z_pilot if mode in (Mode.LOITER, Mode.ALT_HOLD) else d.z_auto
+        if zlim != self._zlim:
+            zc.set_limits(*zlim)
+            self._zlim = zlim
+        accel_ne = (0.0, 0.0)
+        attitude: tuple[float, float] | None = None
+        throttle: float | None = None  # a throttle not from zctl (stick, thrust target)
+
+        def hold_xy() -> tuple[float, float]:
+            a = self.ctrl.update(dt, pos, vel, lim, vel_target=(0.0, 0.0, 0.0), axes=xy)
+            return a[0], a[1]
+
+        def to_xy(target: Vec3) -> tuple[float, float]:
+            a = self.ctrl.update(dt, pos, vel, lim, pos_target=target, axes=xy)
+            return a[0], a[1]
+
         if mode in (Mode.LOITER, Mode.ALT_HOLD) and t.kind == TargetKind.TAKEOFF:
             # pilot-mode takeoff: climb to the altitude, then the stick has the vehicle again
-            accel = self.ctrl.update(dt, pos, vel, lim, pos_target=t.pos_ned_m)
+            accel_ne = to_xy(t.pos_ned_m)
+            zc.input_pos(-t.pos_ned_m[2], dt)
             if abs(pos[2] - t.pos_ned_m[2]) < 0.1:
                 t.kind = TargetKind.HOLD
         elif mode == Mode.GUIDED:
@@ -780,103 +915,182 @@ class Vehicle:
                     t.yaw_rad if t.yaw_rad is not None else s.yaw_rad
                 ) + t.yaw_rate_rad_s * dt
                 yaw_cmd = t.yaw_rad
-            if t.kind == TargetKind.TAKEOFF:
-                accel = self.ctrl.update(dt, pos, vel, lim, pos_target=t.pos_ned_m)
-                if abs(pos[2] - t.pos_ned_m[2]) < 0.1:
+            if t.kind in (TargetKind.TAKEOFF, TargetKind.POS):
+                accel_ne = to_xy(t.pos_ned_m)
+                zc.input_pos(-t.pos_ned_m[2], dt)
+                if t.kind == TargetKind.TAKEOFF and abs(pos[2] - t.pos_ned_m[2]) < 0.1:
                     t.kind = TargetKind.POS
-            elif t.kind == TargetKind.POS:
-                accel = self.ctrl.update(dt, pos, vel, lim, pos_target=t.pos_ned_m)
             elif t.kind == TargetKind.POSVEL:
-                accel = self.ctrl.update(
-                    dt, pos, vel, lim, t.pos_ned_m, t.vel_ned_m_s, t.accel_ned_m_s2
+                a = self.ctrl.update(
+                    dt, pos, vel, lim, t.pos_ned_m, t.vel_ned_m_s, t.accel_ned_m_s2, axes=xy
                 )
+                accel_ne = (a[0], a[1])
+                zc.input_pos_vel_accel(-t.pos_ned_m[2], -t.vel_ned_m_s[2], -t.accel_ned_m_s2[2], dt)
+                # input_pos_vel_accel_* move the client's target on with its own velocity and
+                # acceleration until the next message (ModeGuided::posvelaccel_control_run)
+                t.pos_ned_m = _propagate(t.pos_ned_m, t.vel_ned_m_s, t.accel_ned_m_s2, dt)
+                t.vel_ned_m_s = _propagate(t.vel_ned_m_s, t.accel_ned_m_s2, None, dt)
             elif t.kind == TargetKind.VEL:
-                accel = self.ctrl.update(
-                    dt, pos, vel, lim, vel_target=t.vel_ned_m_s, accel_ff=t.accel_ned_m_s2
+                a = self.ctrl.update(
+                    dt, pos, vel, lim, vel_target=t.vel_ned_m_s, accel_ff=t.accel_ned_m_s2, axes=xy
                 )
+                accel_ne = (a[0], a[1])
+                zc.input_vel_accel(-t.vel_ned_m_s[2], -t.accel_ned_m_s2[2], dt)
+                # input_vel_accel_*: the target velocity integrates the target acceleration
+                t.vel_ned_m_s = _propagate(t.vel_ned_m_s, t.accel_ned_m_s2, None, dt)
             elif t.kind == TargetKind.ACCEL:
-                self.ctrl.reset(pos, vel)
-                accel = t.accel_ned_m_s2
+                if t.timed_out:
+                    accel_ne = hold_xy()
+                    zc.input_vel_accel(0.0, 0.0, dt)
+                else:
+                    self.ctrl.reset(pos, vel)
+                    accel_ne = (t.accel_ned_m_s2[0], t.accel_ned_m_s2[1])
+                    zc.input_accel(-t.accel_ned_m_s2[2], dt)
             elif t.kind == TargetKind.ANGLE:
-                if int(self.params.get("GUID_OPTIONS")) & 8:
-                    thrust = max(t.thrust, 0.0) * tmax
-                    cmd = physics.Command(
-                        thrust_n=thrust,
-                        roll_rad=max(min(t.roll_rad, lim.angle_max_rad), -lim.angle_max_rad),
-                        pitch_rad=max(min(t.pitch_rad, lim.angle_max_rad), -lim.angle_max_rad),
-                        yaw_rad=yaw_cmd,
-                    )
-                    return cmd, thrust < m * g
-                climb = (t.thrust - 0.5) * 2.0
-                climb *= self._pilot_up_m_s if climb > 0 else self._pilot_dn_m_s
-                az = self.ctrl.update(
-                    dt, pos, vel, lim, vel_target=(0.0, 0.0, -climb), axes=(False, False, True)
-                )[2]
-                cmd = attitude_to_command(
-                    t.roll_rad, t.pitch_rad, yaw_cmd, az, m, g, tmax, lim.angle_max_rad
+                self.ctrl.reset(pos, vel)
+                attitude = (
+                    max(min(t.roll_rad, lim.angle_max_rad), -lim.angle_max_rad),
+                    max(min(t.pitch_rad, lim.angle_max_rad), -lim.angle_max_rad),
                 )
-                return cmd, climb < 0
+                if t.use_thrust:
+                    throttle = max(t.thrust, 0.0)
+                else:
+                    climb = (t.thrust - 0.5) * 2.0
+                    climb *= self._pilot_up_m_s if climb > 0 else self._pilot_dn_m_s
+                    zc.input_vel_accel(climb, 0.0, dt)
             else:
-                accel = self.ctrl.update(dt, pos, vel, lim, vel_target=(0.0, 0.0, 0.0))
+                accel_ne = hold_xy()
+                zc.input_vel_accel(0.0, 0.0, dt)
         elif mode == Mode.LAND or (mode == Mode.RTL and self._rtl_phase >= 2):
             alt = s.altitude_m
             speed = self.params.get("LAND_SPEED") / 100.0
             if alt > self.params.get("LAND_ALT_LOW") / 100.0:
                 speed = self.params.get("LAND_SPEED_HIGH") / 100.0 or lim.speed_dn_m_s
-            accel = self.ctrl.update(dt, pos, vel, lim, vel_target=(0.0, 0.0, max(speed, 0.1)))
-            accel = (accel[0], accel[1], accel[2])
+            accel_ne = hold_xy()
+            zc.input_vel_accel(-max(speed, 0.1), 0.0, dt)  # land_at_climb_rate_m
         elif mode == Mode.RTL:
-            accel = self._rtl_accel(dt)
-        elif mode == Mode.BRAKE or mode == Mode.AUTO:
-            accel = self.ctrl.update(dt, pos, vel, lim, vel_target=(0.0, 0.0, 0.0))
+            accel_ne = self._rtl_step(dt)
+        elif mode in (Mode.BRAKE, Mode.AUTO):
+            accel_ne = hold_xy()
+            zc.input_vel_accel(0.0, 0.0, dt)
         elif mode in (Mode.LOITER, Mode.ALT_HOLD):
             climb = self._pilot_climb_m_s()
             if mode == Mode.LOITER:
-                accel = self.ctrl.update(dt, pos, vel, lim, vel_target=(0.0, 0.0, -climb))
+                accel_ne = hold_xy()
             else:
-                az = self.ctrl.update(
-                    dt, pos, vel, lim, vel_target=(0.0, 0.0, -climb), axes=(False, False, True)
-                )[2]
-                accel = (0.0, 0.0, az)
-        else:  # STABILIZE: thrust straight from the throttle stick, level attitude
-            frac = min(max((self.rc_throttle_pwm - 1000) / 1000.0, 0.0), 1.0)
-            thrust = frac * tmax
-            return physics.Command(thrust_n=thrust, yaw_rad=yaw_cmd), thrust < m * g
-        cmd = accel_to_command(accel, yaw_cmd, m, g, tmax, lim.angle_max_rad)
-        return cmd, accel[2] > -0.05
+                self.ctrl.reset(pos, vel)
+            zc.input_vel_accel(climb, 0.0, dt)  # set_pos_target_U_from_climb_rate_m
+        else:  # STABILIZE: throttle from the stick (mid-stick = hover), level attitude
+            self.ctrl.reset(pos, vel)
+            stick = min(max((self.rc_throttle_pwm - 1000) / 1000.0, 0.0), 1.0)
+            throttle = pilot_desired_throttle(stick, self.motors.hover)
+        g = d.phys.gravity_m_s2
+        if attitude is None:
+            roll, pitch = lean_angles(accel_ne, yaw_cmd, g, lim.angle_max_rad)
+        else:
+            roll, pitch = attitude
+        if throttle is None:
+            m = self.motors
+            thr = zc.update(
+                s.altitude_m,
+                -vel[2],
+                self.accel_up_meas_m_s2,
+                m.hover,
+                m.limit_lower,
+                m.limit_upper,
+                dt,
+            )
+            cutoff = THROTTLE_CUTOFF_HZ
+            descending = not zc.climbing_demand
+        else:
+            # manual throttle (PILOT_THR_FILT 0: not filtered); later auto modes start from it
+            thr = throttle
+            zc.throttle_in = thr
+            cutoff = 0.0
+            descending = thr * d.phys.thrust_max_n < d.nominal_mass_kg * g
+        self.motors.set_throttle(throttle_boosted(thr, roll, pitch), cutoff)
+        out = self.motors.output(dt)
+        spin_min, spin_max, expo, _ = d.spin
+        thrust = physics.rotor_thrust(thrust_to_actuator(out, spin_min, spin_max, expo), d.phys)
+        cmd = physics.Command(thrust_n=thrust, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw_cmd)
+        return cmd, descending
 
-    def _rtl_accel(self, dt: float) -> Vec3:
+    def _rtl_step(self, dt: float) -> tuple[float, float]:
+        """RTL's climb and return legs: the vertical target is the return altitude; returns
+        the horizontal acceleration demand [m/s², north, east]."""
         s = self.state
         lim = self.derived.limits
         home = self.home_ned_m
+        self.zctl.input_pos(-(home[2] - self._rtl_alt_m), dt)
         if self._rtl_phase == 0:
             tgt = (s.pos_ned_m[0], s.pos_ned_m[1], home[2] - self._rtl_alt_m)
             if abs(s.pos_ned_m[2] - tgt[2]) < 0.2:
                 self._rtl_phase = 1
-            return self.ctrl.update(dt, s.pos_ned_m, s.vel_ned_m_s, lim, pos_target=tgt)
-        rtl_speed = self.params.get("RTL_SPEED") / 100.0
-        if rtl_speed > 0:
-            lim = replace(lim, speed_xy_m_s=rtl_speed)
-        tgt = (home[0], home[1], home[2] - self._rtl_alt_m)
-        if math.hypot(s.pos_ned_m[0] - home[0], s.pos_ned_m[1] - home[1]) < 0.3:
-            self._rtl_phase = 2
-        return self.ctrl.update(dt, s.pos_ned_m, s.vel_ned_m_s, lim, pos_target=tgt)
+        else:
+            rtl_speed = self.params.get("RTL_SPEED") / 100.0
+            if rtl_speed > 0:
+                lim = replace(lim, speed_xy_m_s=rtl_speed)
+            tgt = (home[0], home[1], home[2] - self._rtl_alt_m)
+            if math.hypot(s.pos_ned_m[0] - home[0], s.pos_ned_m[1] - home[1]) < 0.3:
+                self._rtl_phase = 2
+        a = self.ctrl.update(
+            dt, s.pos_ned_m, s.vel_ned_m_s, lim, pos_target=tgt, axes=(True, True, False)
+        )
+        return a[0], a[1]
+
+    def _measure_accel(self, dt: float) -> None:
+        """The IMU's vertical acceleration (gravity removed) after INS_ACCEL_FILTER's
+        second-order low-pass, as AC_PosControl::get_measured_accel_U_mss reads it."""
+        f = self._accel_filter
+        cutoff = self.params.get("INS_ACCEL_FILTER")
+        if f is None or abs(f.sample_hz - 1.0 / dt) > 1e-6 or f.cutoff_hz != cutoff:
+            f = self._accel_filter = LowPass2p(1.0 / dt, cutoff)
+            f.reset(-self.state.accel_ned_m_s2[2])
+        self.accel_up_meas_m_s2 = f.apply(-self.state.accel_ned_m_s2[2])
+
+    def _learn_hover(self, dt: float, manual_throttle: bool) -> None:
+        """Copter::update_throttle_hover: learn in a level, steady hover of an auto-throttle
+        mode (desired climb rate exactly zero, |vz| < 0.6 m/s, roll and pitch < 5°); the live
+        value is what MOT_THST_HOVER reads (saved on disarm when MOT_HOVER_LEARN = 2)."""
+        learn = int(self.params.get("MOT_HOVER_LEARN"))
+        s = self.state
+        if (
+            learn == 0
+            or manual_throttle
+            or not is_zero(self.zctl.vel_desired * 100.0)
+            or abs(s.vel_ned_m_s[2]) >= 0.6
+            or abs(s.roll_rad) >= math.radians(5)
+            or abs(s.pitch_rad) >= math.radians(5)
+            or self.motors.throttle <= 0.0
+        ):
+            return
+        self.motors.learn_hover(dt)
+        if self.time_s - self._hover_push_s >= 1.0:
+            self._hover_push_s = self.time_s
+            if abs(self.motors.hover - self._hover_written) > 1e-6:
+                self.params.set_volatile("MOT_THST_HOVER", self.motors.hover)
+                self._hover_written = self.params.get("MOT_THST_HOVER")
 
     def step(self, dt: float) -> None:
         """Advance autopilot and airframe by ``dt`` simulated seconds."""
         self.time_s += dt
         self._update_timers(dt)
         d = self.derived
-        weight = d.nominal_mass_kg * d.phys.gravity_m_s2
+        manual = True
         if not self.armed:
             cmd = physics.Command(yaw_rad=self.state.yaw_rad)
             descending = True
         elif self.land_complete:
-            # ground handling: motors at idle; pilot modes lift off with the stick above mid
-            cmd = physics.Command(thrust_n=0.05 * weight, yaw_rad=self.state.yaw_rad)
+            # ground handling: motors at MOT_SPIN_ARM (no lift); pilot modes lift off with the
+            # stick above mid
+            self.motors.reset(0.0)
+            self.zctl.throttle_in = 0.0
+            thrust = physics.rotor_thrust(d.spin[3], d.phys)
+            cmd = physics.Command(thrust_n=thrust, yaw_rad=self.state.yaw_rad)
             descending = True
             if self.mode in PILOT_MODES and self.rc_throttle_pwm > 1600:
                 self.land_complete = False
+                self._init_z(throttle=self.motors.hover)
             self._disarm_timer_s += dt
             delay = self.params.get("DISARM_DELAY")
             if self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase >= 2):
@@ -886,8 +1100,15 @@ class Vehicle:
         else:
             self._disarm_timer_s = 0.0
             cmd, descending = self._flight_command(dt)
+            t = self.target
+            manual = self.mode == Mode.STABILIZE or (
+                self.mode == Mode.GUIDED and t.kind == TargetKind.ANGLE and t.use_thrust
+            )
         self.last_cmd = cmd
         self.state = physics.step(self.state, cmd, d.phys, dt, self.rng_physics)
+        self._measure_accel(dt)
+        if self.armed and not self.land_complete:
+            self._learn_hover(dt, manual)
         # land detector: on the ground and not pushing up for LAND_DETECT_S
         if self.armed and not self.land_complete:
             if self.state.on_ground and descending and self.target.kind != TargetKind.TAKEOFF:

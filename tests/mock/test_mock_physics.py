@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitl_mock import physics
-from sitl_mock.control import accel_to_command
+from sitl_mock.control import lean_angles
 from sitl_mock.physics import Command, PhysicsParams, State
+from sitl_mock.vertical import thrust_to_actuator
 
 CALM = PhysicsParams(gust_max_m_s=0.0)
 
@@ -28,9 +29,10 @@ def _airborne(alt_m: float = 10.0, thrust_n: float = 0.0) -> State:
     return State(pos_ned_m=(0.0, 0.0, -alt_m), on_ground=False, thrust_n=thrust_n)
 
 
-def test_rotor_limit_gives_about_two_g_of_thrust_while_the_papers_22000_rpm_cannot_hover() -> None:
+def test_rotor_limit_gives_sitls_thrust_to_weight_while_the_papers_22000_rpm_cannot_hover() -> None:
     p = PhysicsParams()
-    assert p.thrust_max_n / p.weight_n == pytest.approx(2.12, abs=0.01)
+    # ArduCopter SITL's quad learns a hover throttle of 0.365 (sitl-traces/params.json)
+    assert p.weight_n / p.thrust_max_n == pytest.approx(0.365, abs=0.001)
     paper = physics.thrust_from_omega(22000 * physics.RPM_TO_RAD_S)
     assert paper < p.weight_n  # why the rotor limit cannot be the paper's operating point
     assert physics.omega_from_thrust(paper) == pytest.approx(22000 * physics.RPM_TO_RAD_S)
@@ -137,20 +139,30 @@ def test_gust_is_continuous_its_step_change_is_small() -> None:
     assert worst < 0.05  # m/s per 5 ms step
 
 
-def test_accel_command_gives_the_requested_vertical_acceleration() -> None:
+@pytest.mark.parametrize("thr", [0.0, 0.1, 0.365, 0.7, 1.0])
+def test_linearised_throttle_gives_proportional_thrust_through_sitls_rotor_curve(
+    thr: float,
+) -> None:
+    # the autopilot's thrust linearisation (MOT_THST_EXPO, MOT_SPIN_MIN/MAX at their defaults)
+    # inverts the rotors' (1-e)c + e c² curve: thrust = throttle · F_max
     p = CALM
-    for a_up in (-3.0, -1.0, 0.0, 1.0, 4.0):
-        cmd = accel_to_command((0.0, 0.0, -a_up), 0.0, p.mass_kg, 9.81, p.thrust_max_n, 0.5)
-        s = _airborne(50.0, cmd.thrust_n)
-        s = physics.step(s, cmd, p, 0.001, np.random.default_rng(0))
-        assert -s.accel_ned_m_s2[2] == pytest.approx(a_up, abs=0.02)
+    act = thrust_to_actuator(thr, 0.15, 0.95, 0.65)
+    assert 0.15 <= act <= 0.95
+    assert physics.rotor_thrust(act, p) == pytest.approx(thr * p.thrust_max_n, abs=1e-9)
+    assert physics.rotor_thrust(0.10, p) == 0.0  # MOT_SPIN_ARM: spinning, no lift
 
 
-def test_accel_command_limits_tilt_and_gives_vertical_priority() -> None:
+def test_lean_angles_accelerate_horizontally_and_are_limited_to_the_lean_angle() -> None:
     p = CALM
-    cmd = accel_to_command((50.0, 0.0, 0.0), 0.0, p.mass_kg, 9.81, p.thrust_max_n, math.radians(30))
-    assert abs(cmd.pitch_rad) <= math.radians(30) + 1e-9
-    assert cmd.thrust_n * math.cos(cmd.pitch_rad) == pytest.approx(p.weight_n, rel=1e-6)
+    roll, pitch = lean_angles((1.0, 0.0), 0.0, 9.81, math.radians(30))
+    assert roll == 0.0 and pitch == pytest.approx(-math.atan(1.0 / 9.81))
+    hover = p.weight_n / math.cos(pitch)
+    s = physics.step(
+        _airborne(50.0, hover), Command(hover, roll, pitch, 0.0), p, 1e-4, np.random.default_rng(0)
+    )
+    assert s.accel_ned_m_s2[0] > 0.0  # nose down → north
+    roll, pitch = lean_angles((0.0, 50.0), 0.0, 9.81, math.radians(30))
+    assert abs(roll) == pytest.approx(math.radians(30), abs=1e-6) and roll > 0
 
 
 def test_sensor_bias_and_noise_appear_only_in_the_measurement() -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -127,15 +129,31 @@ def test_guided_targets_on_the_ground_do_not_lift_the_vehicle() -> None:
     assert v.state.on_ground and v.land_complete
 
 
-def test_acceleration_target_sets_vertical_acceleration() -> None:
-    v = airborne(SIM_DRAG_LIN=0.0, SIM_DRAG_QUAD=0.0)  # thrust = m (g - a_up), nothing else
-    v.set_position_target(Frame.LOCAL_NED, ACCEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, -1.0), 0, 0)
-    run(v, 0.5)  # let the actuator lag settle
-    vz0 = v.state.vel_ned_m_s[2]
-    v.set_position_target(Frame.LOCAL_NED, ACCEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, -1.0), 0, 0)
-    run(v, 0.5)
-    a_up = -(v.state.vel_ned_m_s[2] - vz0) / 0.5
-    assert a_up == pytest.approx(1.0, abs=0.03)
+def stream_accel(v: Vehicle, a_up: float, seconds: float) -> list[float]:
+    """Stream an acceleration-only target at 50 Hz like a client; climb rate after each step."""
+    out = []
+    for _ in range(round(seconds / 0.02)):
+        v.set_position_target(
+            Frame.LOCAL_NED, ACCEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, -a_up), 0, 0
+        )
+        for _ in range(round(0.02 / DT)):
+            v.step(DT)
+            out.append(-v.state.vel_ned_m_s[2])
+    return out
+
+
+def test_acceleration_target_is_jerk_limited_and_the_vehicle_flies_its_integral() -> None:
+    # ArduCopter (AC_PosControl::input_accel_U_m): the desired acceleration ramps at the
+    # derived jerk, 5 m/s³ at defaults, and is integrated into the climb rate the loops hold
+    v = airborne()
+    assert v.zctl.jerk_max == pytest.approx(5.0)
+    vz0 = -v.state.vel_ned_m_s[2]
+    climb = stream_accel(v, 1.0, 1.0)
+    # an instant 1 m/s² would give 0.1 m/s after 0.1 s; the ramp gives at most j t²/2
+    assert climb[round(0.1 / DT) - 1] - vz0 < 0.5 * 5.0 * 0.1**2
+    stream_accel(v, 0.0, 2.0)  # the ramp down adds what the ramp up lost: ∫a = 1 m/s
+    assert v.zctl.vel_desired == pytest.approx(vz0 + 1.0, abs=1e-3)
+    assert -v.state.vel_ned_m_s[2] == pytest.approx(vz0 + 1.0, abs=0.03)
 
 
 def test_acceleration_target_expires_after_guid_timeout_and_the_vehicle_brakes_to_a_hover() -> None:
@@ -144,10 +162,23 @@ def test_acceleration_target_expires_after_guid_timeout_and_the_vehicle_brakes_t
     run(v, 0.9)
     assert v.target.kind == TargetKind.ACCEL
     assert -v.state.vel_ned_m_s[2] > 1.0  # climbing under the accel target
+    climb = -v.state.vel_ned_m_s[2]
     run(v, 0.2)
-    assert v.target.kind == TargetKind.VEL and v.target.timed_out
+    # still the Accel sub-mode, braking with input_vel_accel_U(0, 0) (mode_guided.cpp)
+    assert v.target.kind == TargetKind.ACCEL and v.target.timed_out
     assert v.counters.guided_timeouts == 1
-    run(v, 5.0)
+    steepest = 0.0
+    stopped_after = None
+    for i in range(round(5.0 / DT)):
+        v.step(DT)
+        steepest = min(steepest, v.zctl.accel_desired)
+        if stopped_after is None and abs(v.state.vel_ned_m_s[2]) < 0.02:
+            stopped_after = (i + 1) * DT
+    # the brake is shaped at WPNAV_ACCEL_Z (1 m/s²) and the 5 m/s³ jerk: it takes at least
+    # climb / 1 m/s², plus the two 0.2 s jerk ramps and the loops' settling
+    assert steepest >= -1.0 - 1e-9
+    assert stopped_after is not None
+    assert climb / 1.0 <= stopped_after <= climb / 1.0 + 0.8
     assert abs(v.state.vel_ned_m_s[2]) < 0.05
     alt = v.state.altitude_m
     run(v, 3.0)
@@ -178,6 +209,22 @@ def test_position_velocity_target_tracks_with_feedforward() -> None:
         Frame.LOCAL_NED, POS_VEL, (0.0, 0.0, -3.0), (0.0, 0.0, 0.0), (0, 0, 0), 0, 0
     )
     assert v.target.kind == TargetKind.POSVEL
+
+
+def test_position_velocity_target_moves_on_with_its_velocity_until_guid_timeout() -> None:
+    # ModeGuided::posvelaccel_control_run: the target advances with the client's velocity
+    # between messages; after GUID_TIMEOUT the velocity drops and the position holds
+    v = airborne(GUID_TIMEOUT=2.0)
+    a0 = v.state.altitude_m
+    v.set_position_target(
+        Frame.LOCAL_NED, POS_VEL, (0.0, 0.0, -a0), (0.0, 0.0, -0.5), (0, 0, 0), 0, 0
+    )
+    run(v, 1.9)
+    assert -v.target.pos_ned_m[2] == pytest.approx(a0 + 0.95, abs=0.01)
+    assert -v.state.vel_ned_m_s[2] == pytest.approx(0.5, abs=0.05)
+    run(v, 4.0)
+    assert v.target.kind == TargetKind.POS
+    assert v.state.altitude_m == pytest.approx(a0 + 1.0, abs=0.05)
 
 
 def test_offset_and_body_frames_are_relative_to_the_vehicle() -> None:
@@ -387,12 +434,19 @@ def test_rtl_climbs_returns_home_and_lands() -> None:
     assert math.hypot(*v.state.pos_ned_m[:2]) < 0.5
 
 
-def test_payload_change_shows_as_an_acceleration_error_under_accel_targets() -> None:
-    v = airborne(SIM_MASS_PCT=25.0)
-    v.set_position_target(Frame.LOCAL_NED, ACCEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0, 0)
-    run(v, 0.5)
-    # the autopilot commands m0·g; the heavier airframe sinks at about g·(1 - 1/1.25)
+def test_payload_change_under_accel_targets_sags_then_the_loops_take_it_up() -> None:
+    v = airborne()
+    stream_accel(v, 0.0, 1.0)
+    alt0 = v.state.altitude_m
+    v.params.set("SIM_MASS_PCT", 25.0)
+    stream_accel(v, 0.0, 0.02)
+    # the thrust has not changed yet: the heavier airframe sinks at about g·(1 - 1/1.25)
     assert v.state.accel_ned_m_s2[2] == pytest.approx(9.81 * (1 - 1 / 1.25), abs=0.3)
+    climb = stream_accel(v, 0.0, 4.0)
+    # ArduCopter's acceleration loop (its integrator) and the position/velocity loops around
+    # the integrated target take the payload up: a dip of millimetres, then the hold goes on
+    assert abs(climb[-1]) < 0.01
+    assert v.state.altitude_m == pytest.approx(alt0, abs=0.05)
 
 
 def test_position_hold_takes_up_a_payload_change() -> None:
@@ -440,3 +494,29 @@ def test_pilot_modes_follow_the_throttle_stick() -> None:
     v.rc_override(1000)
     run(v, 1.5)
     assert v.state.vel_ned_m_s[2] > 1.0  # low stick descends at PILOT_SPEED_DN
+
+
+@pytest.mark.parametrize("learn", [2, 1, 0])
+def test_hover_throttle_is_learned_in_a_steady_hover_and_saved_on_disarm_with_learn_2(
+    learn: int, tmp_path: Path
+) -> None:
+    # SITL starts at MOT_THST_HOVER 0.39 and learns 0.365 (sitl-traces/params.json); the
+    # mock's airframe has SITL's thrust-to-weight, so it learns the same
+    v = airborne(MOT_HOVER_LEARN=learn)
+    run(v, 40.0)  # 10 s time constant (AP_MOTORS_THST_HOVER_TC)
+    live = v.params.get("MOT_THST_HOVER")
+    if learn == 0:
+        assert live == pytest.approx(0.39) and v.motors.hover == pytest.approx(0.39)
+    else:
+        assert v.motors.hover == pytest.approx(0.365, abs=0.002)
+        assert live == pytest.approx(v.motors.hover, abs=1e-3)  # what PARAM_REQUEST_READ shows
+    v.land()
+    run(v, 12.0)
+    assert not v.armed
+    v.params.path = tmp_path / "params.json"
+    v.params.save()
+    saved = json.loads(v.params.path.read_text())["params"].get("MOT_THST_HOVER")
+    if learn == 2:  # AP_MotorsMulticopter::save_params_on_disarm
+        assert saved == pytest.approx(0.365, abs=0.002)
+    else:
+        assert saved is None  # still the default 0.39 on disk
