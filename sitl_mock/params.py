@@ -142,10 +142,13 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("SIM_DRAG_QUAD", 0.005, F, "N/(m/s)^2; quadratic drag"),
     _p("SIM_WIND_SPD", 0.0, F, "m/s; steady horizontal wind speed"),
     _p("SIM_WIND_DIR", 0.0, F, "deg; direction the steady wind blows from"),
-    _p("SIM_WIND_GUST", 0.2, F, "m/s; gust bound W: |gust| < W always (paper Assumption 1)"),
+    # calm by default, as ArduCopter SITL's defaults (SIM_WIND_SPD = SIM_WIND_TURB = 0)
+    _p("SIM_WIND_GUST", 0.0, F, "m/s; gust bound W: |gust| < W always (paper Assumption 1)"),
     _p("SIM_WIND_TC", 2.0, F, "s; gust correlation time"),
-    _p("SIM_POS_NOISE", 0.005, F, "m; std dev of reported position noise"),
-    _p("SIM_VEL_NOISE", 0.01, F, "m/s; std dev of reported velocity noise"),
+    # real ArduCopter SITL in a settled hover (tests/data/sitl-traces/noise_floor.csv, 1 s
+    # high-pass): altitude 0.08 mm, climb rate 0.13 mm/s; a real airframe is noisier: raise both
+    _p("SIM_POS_NOISE", 0.0001, F, "m; std dev of reported position noise"),
+    _p("SIM_VEL_NOISE", 0.0002, F, "m/s; std dev of reported velocity noise"),
     _p("SIM_BIAS_Z", 0.0, F, "m; bias added to reported altitude (up-positive)"),
     # --- fault injection ---
     _p("SIM_LOSS_PCT", 0.0, F, "%; packet loss, each direction"),

@@ -74,7 +74,7 @@ class PhysicsParams:
     drag_lin_n_per_m_s: float = 0.02
     drag_quad_n_per_m2_s2: float = 0.005
     wind_steady_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_max_m_s: float = 0.2
+    gust_max_m_s: float = 0.0
     gust_tc_s: float = 2.0
     rotor_spin_min: float = 0.15
     """Motor output where the rotors start to give thrust (SITL frame default)."""
@@ -265,8 +265,8 @@ def step(
 class SensorParams:
     """Position sensor model: white noise plus a constant bias on the vertical axis."""
 
-    pos_noise_m: float = 0.005
-    vel_noise_m_s: float = 0.01
+    pos_noise_m: float = 0.0001
+    vel_noise_m_s: float = 0.0002
     bias_up_m: float = 0.0
     """Added to the reported altitude [m; up-positive], i.e. subtracted from reported down."""
 

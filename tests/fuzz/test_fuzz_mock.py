@@ -87,6 +87,7 @@ def test_targeted_random_messages_for_every_handled_id_never_break_the_vehicle(
     rng = random.Random(seed)
     store = ParamStore()
     store.set("SIM_ARM_DELAY", 0.0)
+    store.set("SIM_WIND_GUST", 0.2)  # an airspeed for the drag to act on (calm by default)
     v = Vehicle(store)
     ep = VehicleEndpoint(v, 0, 0)
     sent: list[bytes] = []
@@ -243,6 +244,7 @@ def test_absurd_physics_parameters_drop_unsendable_telemetry_instead_of_stopping
     the struct.error stopped the server loop (every vehicle of the process)."""
     store = ParamStore()
     store.set("SIM_ARM_DELAY", 0.0)
+    store.set("SIM_WIND_GUST", 0.2)  # an airspeed for the drag to act on (calm by default)
     v = Vehicle(store)
     ep = VehicleEndpoint(v, 0, 0)
     sent: list[bytes] = []
