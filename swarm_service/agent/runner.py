@@ -534,6 +534,7 @@ class Agent:
                                            exogenous=isinstance(learner, LstdQLearner)
                                            and learner.n_exo > 0, envelope=self.envelope,
                                            max_error_m=MAX_ERROR_M)
+        self.follower.K_safe = initial_gain(pr, cfg)  # the large-signal gain (scheduling)
         if learner is not None and self.lag_source == "initial" and pr.A.shape[0] == 3:
             self.lag_id = LagIdentifier(pr.Ts)
         if learner is not None:
@@ -972,7 +973,9 @@ class Agent:
             return {}
         return {"envelope_clamps": {k: v for k, v in shaper.counts.items() if v},
                 "envelope_episodes": {k: v for k, v in shaper.episodes.items() if v},
-                "formation_clamps": self.follower.formation_clamps if self.follower else 0}
+                "formation_clamps": self.follower.formation_clamps if self.follower else 0,
+                "large_signal_episodes": (self.follower.large_signal_episodes
+                                          if self.follower else 0)}
 
     def _reopen(self, link: Any, now: float) -> None:
         """The transport closed (TCP reset, autopilot reboot): try to reopen it, briefly.

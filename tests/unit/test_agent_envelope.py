@@ -258,3 +258,28 @@ def test_the_gcs_sysid_is_read_by_its_47_name_then_its_old_one() -> None:
     assert lim.gcs_sysid == 200 and lim.gcs_failsafe and lim.fence_alt_max_m == 20.0
     lim = read_limits({**values, "MAV_GCS_SYSID": 7.0}.get, is_px4=False)
     assert lim.gcs_sysid == 7
+
+
+@pytest.mark.parametrize("lag", [0.1, 0.15, 0.2, 0.3])
+@pytest.mark.parametrize("step_m", [0.05, 0.5, 2.0, -2.0, 10.0])
+def test_a_riccati_gain_under_the_jerk_limit_settles_with_k0_as_the_large_signal_gain(
+        lag: float, step_m: float) -> None:
+    """The nominal Riccati gain K* alone falls into a limit cycle under ArduCopter's 5 m/s³
+    after a 0.5 m error (±2 m, measured here and on real SITL); scheduled with K0 for the
+    large-signal regime it settles from every step, and flies K* again afterwards."""
+    from swarm_service.control.riccati import dare
+
+    pr, fc = follower(lag)
+    K_star = dare(*pr.discrete, pr.Qd, pr.Rd, method="doubling").K
+    alone = FollowerController(pr, 1.0, K_star, 4.0, 4.0, Exploration(0.0, 1, 10.0),
+                               build_estimator(config.parse(config.tomllib.loads(MIN_CFG)), pr),
+                               envelope=envelope(), max_error_m=MAX_ERROR_M)
+    if (lag, step_m) in ((0.2, 0.5), (0.3, 2.0)):
+        h = closed_loop(alone, pr, lag, (3.0, 0.0), h0=4.0 + step_m, n=2400)
+        assert h[-400:].max() - h[-400:].min() > 0.5  # the limit cycle this guards against
+    fc.set_gain(K_star, bumpless=False)
+    fc.K_safe = initial_gain(pr, config.parse(config.tomllib.loads(MIN_CFG)))
+    h = closed_loop(fc, pr, lag, (3.0, 0.0), h0=4.0 + step_m, n=2400)
+    assert abs(h[-1] - 4.0) < 0.01 * max(abs(step_m), 0.5)
+    assert h[-400:].max() - h[-400:].min() < 0.01
+    assert not fc.large_signal  # back on the learned gain
