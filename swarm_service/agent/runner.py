@@ -350,7 +350,7 @@ class Agent:
                 link.connect(cfg.timing.connect_timeout_s)
                 hb = link.wait_heartbeat(me.sysid, cfg.timing.connect_timeout_s)
                 self.progress(f"{me.id}: autopilot sysid {me.sysid} "
-                              f"({'PX4' if hb.is_px4 else 'ArduPilot'}), mode {hb.mode_name}")
+                              f"({link.profile.label}), mode {hb.mode_name}")
                 ver = link.request_capabilities(2.0)
                 if ver is not None:
                     self.log.write("autopilot", version=ver.flight_sw_version_text,
@@ -417,11 +417,8 @@ class Agent:
         through from it and the config, and say once what could not be read or is unsafe:
         GUID_TIMEOUT / COM_OF_LOSS_T above 1 s, an autopilot fence below our ceiling, a GCS
         failsafe that does not count our HEARTBEAT."""
-        from swarm_service.mavlink.limits import read_limits
-
         me, lim = self.me, self.cfg.limits
-        ap = read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2),
-                         bool(hb.is_px4))
+        ap = link.profile.read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2))
         self.ap_limits = ap
         self.log.write("autopilot_limits", source=ap.source, jerk_mps3=ap.jerk_mps3,
                        accel_up_mps2=ap.accel_up_mps2, accel_down_mps2=ap.accel_down_mps2,
@@ -434,7 +431,7 @@ class Agent:
                           f"read; flying on conservative ones (jerk {ap.jerk_mps3:g} m/s³, "
                           f"±{ap.accel_up_mps2:g} m/s², climb {ap.climb_max_mps:g} / descent "
                           f"{ap.descent_max_mps:g} m/s)")
-        name = "COM_OF_LOSS_T" if hb.is_px4 else "GUID_TIMEOUT"
+        name = link.profile.setpoint_timeout_param
         v = ap.setpoint_timeout_s
         self.log.write("autopilot_param", name=name, value=v)
         if v is not None and v > 1.0:

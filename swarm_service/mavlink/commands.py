@@ -2,7 +2,7 @@
 
 A command is a :class:`CommandSpec` (name for errors, MAV_CMD number, seven float params).
 :class:`AckWaiter` decides, from the acknowledgements fed to it and the clock values passed to
-it, when to (re)send, when to give up and what to raise.  The I/O shell in ``link.py`` only
+it, when to (re)send, when to give up and what to raise.  The I/O shell in ``commander.py`` only
 sends what it says and feeds it what arrives, so the retry/timeout behaviour is unit-tested
 without sockets or sleeps.
 """
@@ -15,10 +15,8 @@ from typing import NamedTuple
 
 from swarm_service.mavlink.errors import CommandTimeout, SetpointError, rejection_for
 from swarm_service.mavlink.telemetry import (
-    COPTER_MODE_GUIDED,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MSG_ID_AUTOPILOT_VERSION,
-    PX4_MAIN_MODE_OFFBOARD,
     CommandAck,
 )
 
@@ -67,21 +65,13 @@ def _params(*values: float) -> Params:
     return (p1, p2, p3, p4, p5, p6, p7)
 
 
-def set_mode_ardupilot(custom_mode: int = COPTER_MODE_GUIDED, name: str = "GUIDED") -> CommandSpec:
-    """MAV_CMD_DO_SET_MODE with an ArduPilot custom mode number (GUIDED = 4)."""
+def do_set_mode(name: str, *custom: float) -> CommandSpec:
+    """MAV_CMD_DO_SET_MODE with the custom-mode flag and the flight stack's own numbers in
+    param2.. (each autopilot profile says what they mean); ``name`` names it in errors."""
     return CommandSpec(
         f"set_mode {name}",
         MAV_CMD_DO_SET_MODE,
-        _params(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode),
-    )
-
-
-def set_mode_px4(main_mode: int = PX4_MAIN_MODE_OFFBOARD, sub_mode: int = 0) -> CommandSpec:
-    """MAV_CMD_DO_SET_MODE for PX4: param2 = main mode, param3 = sub mode (OFFBOARD = 6)."""
-    return CommandSpec(
-        f"set_mode px4 main={main_mode} sub={sub_mode}",
-        MAV_CMD_DO_SET_MODE,
-        _params(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main_mode, sub_mode),
+        _params(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *custom),
     )
 
 

@@ -30,68 +30,8 @@ MSG_ID_AUTOPILOT_VERSION = 148
 MSG_ID_EKF_STATUS_REPORT = 193
 MSG_ID_STATUSTEXT = 253
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-
-# MAV_TYPE values ArduCopter reports (quad, coaxial, heli, hexa, octo, tri, dodeca, deca).
-_COPTER_TYPES = frozenset({2, 3, 4, 13, 14, 15, 29, 35})
-
-#: ArduCopter custom_mode numbers (ArduCopter/mode.h ``Mode::Number``).
-COPTER_MODES: dict[int, str] = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    7: "CIRCLE",
-    9: "LAND",
-    11: "DRIFT",
-    13: "SPORT",
-    14: "FLIP",
-    15: "AUTOTUNE",
-    16: "POSHOLD",
-    17: "BRAKE",
-    18: "THROW",
-    19: "AVOID_ADSB",
-    20: "GUIDED_NOGPS",
-    21: "SMART_RTL",
-    22: "FLOWHOLD",
-    23: "FOLLOW",
-    24: "ZIGZAG",
-    25: "SYSTEMID",
-    26: "AUTOROTATE",
-    27: "AUTO_RTL",
-    28: "TURTLE",
-}
-COPTER_MODE_GUIDED = 4
-COPTER_MODE_LAND = 9
-
-#: PX4 main modes (px4_custom_mode.h); custom_mode = main_mode << 16 | sub_mode << 24.
-PX4_MAIN_MODES: dict[int, str] = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-}
-PX4_AUTO_SUB_MODES: dict[int, str] = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-}
-PX4_MAIN_MODE_OFFBOARD = 6
 
 #: MAV_PROTOCOL_CAPABILITY bits (common.xml).
 CAPABILITY_BITS: dict[int, str] = {
@@ -131,26 +71,6 @@ EKF_UNINITIALIZED = 1 << 10
 EKF_GPS_GLITCHING = 1 << 15
 
 
-def copter_mode_name(custom_mode: int) -> str:
-    """ArduCopter mode name for a custom_mode number (``"MODE_<n>"`` when unknown)."""
-    return COPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
-
-
-def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
-    """PX4 HEARTBEAT/SET_MODE custom_mode: bytes 2 and 3 of the little-endian uint32."""
-    return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4 mode name, e.g. ``"OFFBOARD"`` or ``"AUTO.LAND"``."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main, f"MAIN_{main}")
-    if main == 4:
-        name += "." + PX4_AUTO_SUB_MODES.get(sub, f"SUB_{sub}")
-    return name
-
-
 def capability_names(capabilities: int) -> frozenset[str]:
     """Names of the MAV_PROTOCOL_CAPABILITY bits set in ``capabilities``."""
     return frozenset(name for bit, name in CAPABILITY_BITS.items() if capabilities & bit)
@@ -176,21 +96,13 @@ class Heartbeat:
         return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
-    def is_px4(self) -> bool:
-        return self.autopilot == MAV_AUTOPILOT_PX4
-
-    @property
-    def is_ardupilot(self) -> bool:
-        return self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
-
-    @property
     def mode_name(self) -> str:
-        """Flight mode: ArduCopter or PX4 name, else ``"CUSTOM_<n>"``."""
-        if self.is_ardupilot and self.vehicle_type in _COPTER_TYPES:
-            return copter_mode_name(self.custom_mode)
-        if self.is_px4:
-            return px4_mode_name(self.custom_mode)
-        return f"CUSTOM_{self.custom_mode}"
+        """Flight mode named by the heartbeat's own flight stack (its autopilot profile),
+        else ``"CUSTOM_<n>"``."""
+        # imported here: the profiles are built on this module's types
+        from swarm_service.mavlink.profiles import mode_name
+
+        return mode_name(self)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from swarm_service.mavlink.errors import (
     CommandTimeout,
     CommandUnsupported,
 )
+from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED, PX4_OFFBOARD
 from swarm_service.mavlink.telemetry import CommandAck
 
 
@@ -44,9 +45,9 @@ def _waiter(retries: int = 2) -> cmds.AckWaiter:
 
 
 def test_builders_fill_the_documented_params() -> None:
-    guided = cmds.set_mode_ardupilot()
+    guided = ARDUCOPTER_GUIDED.control_mode_command()
     assert guided.command == 176 and guided.params[:2] == (1.0, 4.0)
-    px4 = cmds.set_mode_px4()
+    px4 = PX4_OFFBOARD.control_mode_command()
     assert px4.params[:3] == (1.0, 6.0, 0.0)
     assert cmds.arm().params[:2] == (1.0, 0.0)
     assert cmds.arm(force=True).params[:2] == (1.0, 21196.0)

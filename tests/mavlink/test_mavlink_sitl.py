@@ -25,6 +25,7 @@ import pytest
 
 from swarm_service.mavlink.errors import CommandRejected, SysidMismatch
 from swarm_service.mavlink.link import FlightPrepProgress, VehicleLink
+from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED
 from swarm_service.mavlink.setpoints import AccelLimits
 from swarm_service.mavlink.telemetry import (
     MSG_ID_ATTITUDE,
@@ -226,7 +227,8 @@ def _collect(link: VehicleLink, duration_s: float) -> list[tuple[float, object]]
 def test_link_connects_and_checks_the_sysid_of_each_instance(mock: Mock) -> None:
     with _link(mock.port(1), sysid=2) as link:
         hb = link.wait_heartbeat(2, timeout_s=5.0)
-        assert hb.sysid == 2 and hb.is_ardupilot and hb.mode_name != ""
+        assert hb.sysid == 2 and hb.mode_name != ""
+        assert link.profile is ARDUCOPTER_GUIDED
         assert not hb.armed
     with _link(mock.port(0), sysid=2) as wrong, pytest.raises(SysidMismatch) as info:
         wrong.wait_heartbeat(2, timeout_s=5.0)

@@ -9,6 +9,9 @@ from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from swarm_service.mavlink import telemetry as tm
 from swarm_service.mavlink.errors import TelemetryRejected
+from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED, PX4_OFFBOARD, profile_for_autopilot
+from swarm_service.mavlink.profiles.arducopter import COPTER_MODES
+from swarm_service.mavlink.profiles.px4 import px4_custom_mode
 
 MAV = dialect.MAVLink(None, 7, 1)
 
@@ -34,7 +37,7 @@ def test_copter_mode_table_matches_the_dialect_enum() -> None:
     for value, entry in dialect.enums["COPTER_MODE"].items():
         if entry.name.endswith("ENUM_END"):
             continue
-        assert tm.COPTER_MODES[value] == entry.name.removeprefix("COPTER_MODE_")
+        assert COPTER_MODES[value] == entry.name.removeprefix("COPTER_MODE_")
 
 
 def test_capability_bits_match_the_dialect_enum() -> None:
@@ -49,18 +52,20 @@ def test_ardupilot_heartbeat_decodes_mode_and_armed() -> None:
     hb = tm.decode(_roundtrip(dialect.MAVLink_heartbeat_message(2, 3, 128 | 1 | 88, 4, 4, 3)))
     assert isinstance(hb, tm.Heartbeat)
     assert (hb.sysid, hb.compid) == (7, 1)
-    assert hb.armed and hb.is_ardupilot and hb.mode_name == "GUIDED"
+    assert hb.armed and hb.mode_name == "GUIDED"
+    assert profile_for_autopilot(hb.autopilot) is ARDUCOPTER_GUIDED
     disarmed = tm.decode(_roundtrip(dialect.MAVLink_heartbeat_message(2, 3, 1, 9, 3, 3)))
     assert isinstance(disarmed, tm.Heartbeat)
     assert not disarmed.armed and disarmed.mode_name == "LAND"
 
 
 def test_px4_heartbeat_decodes_main_and_sub_mode() -> None:
-    offboard = tm.px4_custom_mode(6)
+    offboard = px4_custom_mode(6)
     assert offboard == 6 << 16
     hb = tm.decode(_roundtrip(dialect.MAVLink_heartbeat_message(2, 12, 129, offboard, 4, 3)))
-    assert isinstance(hb, tm.Heartbeat) and hb.is_px4 and hb.mode_name == "OFFBOARD"
-    land = tm.px4_custom_mode(4, 6)
+    assert isinstance(hb, tm.Heartbeat) and hb.mode_name == "OFFBOARD"
+    assert profile_for_autopilot(hb.autopilot) is PX4_OFFBOARD
+    land = px4_custom_mode(4, 6)
     hb = tm.decode(_roundtrip(dialect.MAVLink_heartbeat_message(2, 12, 1, land, 4, 3)))
     assert isinstance(hb, tm.Heartbeat) and hb.mode_name == "AUTO.LAND"
 

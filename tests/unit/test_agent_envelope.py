@@ -24,12 +24,10 @@ from swarm_service.agent.runner import (
 )
 from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.models import zoh
-from swarm_service.mavlink.limits import (
-    CONSERVATIVE,
-    arducopter_limits,
-    px4_limits,
-    read_limits,
-)
+from swarm_service.mavlink.limits import CONSERVATIVE
+from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED
+from swarm_service.mavlink.profiles.arducopter import arducopter_limits
+from swarm_service.mavlink.profiles.px4 import px4_limits
 
 TRACES = Path(__file__).resolve().parents[1] / "data" / "sitl-traces"
 Ts = 0.05
@@ -244,7 +242,7 @@ def test_limits_that_cannot_be_read_fall_back_to_conservative_ones() -> None:
         asked.append(name)
         return None
 
-    lim = read_limits(nothing, is_px4=False)
+    lim = ARDUCOPTER_GUIDED.read_limits(nothing)
     assert lim.source == "fallback" and lim.jerk_mps3 == CONSERVATIVE.jerk_mps3
     assert len(asked) == 2  # gives up after two unanswered names
     assert px4_limits({}).source == "fallback"
@@ -254,7 +252,7 @@ def test_the_gcs_sysid_is_read_by_its_47_name_then_its_old_one() -> None:
     values = {"PSC_JERK_Z": 5.0, "WPNAV_ACCEL_Z": 100.0, "FS_GCS_ENABLE": 1.0,
               "SYSID_MYGCS": 200.0, "FENCE_ENABLE": 1.0, "FENCE_TYPE": 7.0,
               "FENCE_ALT_MAX": 20.0}
-    lim = read_limits(values.get, is_px4=False)
+    lim = ARDUCOPTER_GUIDED.read_limits(values.get)
     assert lim.gcs_sysid == 200 and lim.gcs_failsafe and lim.fence_alt_max_m == 20.0
-    lim = read_limits({**values, "MAV_GCS_SYSID": 7.0}.get, is_px4=False)
+    lim = ARDUCOPTER_GUIDED.read_limits({**values, "MAV_GCS_SYSID": 7.0}.get)
     assert lim.gcs_sysid == 7
