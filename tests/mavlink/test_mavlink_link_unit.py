@@ -18,12 +18,14 @@ from swarm_service.mavlink.endpoints import Endpoint, parse_endpoint
 from swarm_service.mavlink.errors import (
     CommandDenied,
     CommandTimeout,
+    CommandUnsupported,
     LinkTimeout,
     SetpointError,
     SysidMismatch,
     VehicleNotReady,
 )
 from swarm_service.mavlink.link import FlightPrepProgress, VehicleLink
+from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED, PX4_OFFBOARD
 from swarm_service.mavlink.setpoints import AccelLimits
 from swarm_service.mavlink.signing import SigningConfig, SigningKey
 from swarm_service.mavlink.telemetry import Heartbeat, LocalPosition, StatusText
@@ -49,8 +51,10 @@ class FakeAutopilot:
 
     clock: FakeClock
     sysid: int = 1
+    autopilot: int = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA; 12 for PX4
     handler: Handler | None = None
     received: list[dialect.MAVLink_message] = field(default_factory=list)
+    received_at: list[float] = field(default_factory=list)
     connected: bool = True
     _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
     _seq: itertools.count[int] = field(default_factory=itertools.count)
@@ -69,7 +73,8 @@ class FakeAutopilot:
 
     def heartbeat(self, custom_mode: int = 0, armed: bool = False, delay_s: float = 0.0) -> None:
         base = 1 | (128 if armed else 0)
-        self.emit(dialect.MAVLink_heartbeat_message(2, 3, base, custom_mode, 3, 3), delay_s)
+        self.emit(dialect.MAVLink_heartbeat_message(2, self.autopilot, base, custom_mode, 3, 3),
+                  delay_s)
 
     def ack(self, command: int, result: int, delay_s: float = 0.01) -> None:
         self.emit(dialect.MAVLink_command_ack_message(command, result, 0, 0, 1, 191), delay_s)
@@ -95,6 +100,7 @@ class FakeAutopilot:
         msgs = self._parser.parse_buffer(data) or []
         for msg in msgs:
             self.received.append(msg)
+            self.received_at.append(self.clock.now)
             if self.handler is not None:
                 self.handler(self, msg)
         return True
@@ -388,3 +394,120 @@ def test_position_to_setpoint_latency_is_measured_once_per_new_position() -> Non
         assert len(link.position_to_setpoint_s) == 1
         sent, latency = link.position_to_setpoint_s[0]
         assert latency == pytest.approx(0.0007) and sent == pytest.approx(ap.clock.now - 0.01)
+
+
+def test_the_link_asks_the_profile_its_heartbeat_names_unless_overridden() -> None:
+    ap = FakeAutopilot(FakeClock(), autopilot=12)
+    ap.heartbeat(custom_mode=6 << 16)
+    with _link(ap) as link:
+        with pytest.raises(LinkTimeout, match="no autopilot HEARTBEAT"):
+            _ = link.profile
+        link.wait_heartbeat(1, timeout_s=1.0)
+        assert link.profile is PX4_OFFBOARD and link.in_guided_mode()
+    ap = FakeAutopilot(FakeClock(), autopilot=12)
+    with _link(ap, autopilot="ardupilot") as link:
+        assert link.profile is ARDUCOPTER_GUIDED  # no heartbeat needed for an override
+    with pytest.raises(ValueError, match="autopilot must be one of"):
+        _link(FakeAutopilot(FakeClock()), autopilot="apm")
+
+
+def test_land_falls_back_to_mode_land_on_arducopter_only() -> None:
+    def no_nav_land(ap: FakeAutopilot, msg: dialect.MAVLink_message) -> None:
+        if msg.get_msgId() == 76:
+            ap.ack(msg.command, 3 if msg.command == 21 else 0)
+
+    ap = FakeAutopilot(FakeClock(), handler=no_nav_land)
+    ap.heartbeat()
+    with _link(ap) as link:
+        link.wait_heartbeat(1, timeout_s=1.0)
+        assert link.land().command == 176
+        (mode,) = _commands(ap, 176)
+        assert mode.param2 == 9.0  # LAND
+    ap = FakeAutopilot(FakeClock(), autopilot=12, handler=no_nav_land)
+    ap.heartbeat()
+    with _link(ap) as link, pytest.raises(CommandUnsupported, match="land"):
+        link.wait_heartbeat(1, timeout_s=1.0)
+        link.land()
+    assert _commands(ap, 176) == []
+
+
+def _px4(clock: FakeClock, offboard_after_s: float = 0.0) -> FakeAutopilot:
+    """PX4-like: OFFBOARD only while setpoints stream (> 2 Hz over the last second) and not
+    before ``offboard_after_s``; armed in OFFBOARD it climbs 0.1 m per setpoint toward the
+    streamed altitude; NAV_TAKEOFF is not how it is flown here (recorded, never needed)."""
+    ap = FakeAutopilot(clock, autopilot=12)
+    t0 = clock.now
+    state = {"mode": 3 << 16, "armed": False, "alt": 0.0}
+    setpoints: list[float] = []
+
+    def position() -> None:
+        lp = dialect.MAVLink_local_position_ned_message(0, 0, 0, -state["alt"], 0, 0, 0)
+        ap.emit(lp, delay_s=0.005)
+
+    def handle(ap: FakeAutopilot, msg: dialect.MAVLink_message) -> None:
+        now = ap.clock.now
+        if msg.get_msgId() == 84:
+            setpoints.append(now)
+            if state["armed"] and state["mode"] == 6 << 16:
+                target = -msg.z
+                state["alt"] += max(-0.1, min(0.1, target - state["alt"]))
+            position()
+        elif msg.get_msgId() == 76 and msg.command == 176:
+            streaming = sum(1 for t in setpoints if now - t <= 1.0) > 2
+            if streaming and now - t0 >= offboard_after_s and msg.param2 == 6:
+                state["mode"] = 6 << 16
+                ap.ack(176, 0)
+                ap.heartbeat(state["mode"], armed=bool(state["armed"]), delay_s=0.02)
+            else:
+                ap.ack(176, 1)
+        elif msg.get_msgId() == 76 and msg.command == 400:
+            state["armed"] = True
+            ap.ack(400, 0)
+            ap.heartbeat(state["mode"], armed=True, delay_s=0.02)
+        elif msg.get_msgId() == 76:
+            ap.ack(msg.command, 0)
+
+    ap.handler = handle
+    ap.heartbeat(state["mode"])
+    position()
+    return ap
+
+
+def _setpoint_times(ap: FakeAutopilot) -> list[float]:
+    return [t for t, m in zip(ap.received_at, ap.received, strict=True) if m.get_msgId() == 84]
+
+
+def _longest_gap(times: list[float]) -> float:
+    return max(b - a for a, b in itertools.pairwise(times))
+
+
+def test_px4_preparation_streams_setpoints_before_offboard_and_takes_off_by_them() -> None:
+    clock = FakeClock()
+    ap = _px4(clock)
+    reports: list[FlightPrepProgress] = []
+    with _link(ap, command_timeout_s=0.5) as link:
+        link.configure_streams({})
+        pos = link.prepare_for_flight(2.0, ready_timeout_s=30.0, progress_cb=reports.append)
+        assert pos.altitude_m == pytest.approx(2.0, abs=0.2)
+        assert link.last_heartbeat is not None and PX4_OFFBOARD.in_control(link.last_heartbeat)
+    assert _commands(ap, 22) == []  # no NAV_TAKEOFF on PX4
+    times = _setpoint_times(ap)
+    (offboard,) = _commands(ap, 176)
+    t_offboard = ap.received_at[ap.received.index(offboard)]
+    assert t_offboard - times[0] >= 1.0  # streamed for a second first
+    assert _longest_gap(times) <= 0.16  # kept streaming while commands waited for their ACKs
+    targets = [m for m in ap.received if m.get_msgId() == 84]
+    assert {m.type_mask for m in targets} == {3576} and {m.z for m in targets} == {-2.0}
+    stages = [r.stage for r in reports]
+    assert stages[:3] == ["mode", "arm", "climb"] and stages[-1] == "ready"
+
+
+def test_px4_preparation_retries_offboard_politely_while_it_is_refused() -> None:
+    clock = FakeClock()
+    ap = _px4(clock, offboard_after_s=6.0)
+    reports: list[FlightPrepProgress] = []
+    with _link(ap, command_timeout_s=0.5) as link:
+        link.prepare_for_flight(2.0, ready_timeout_s=30.0, progress_cb=reports.append)
+    assert 3 <= len(_commands(ap, 176)) <= 5  # one attempt per retry interval
+    assert any(r.stage == "waiting" and "TEMPORARILY_REJECTED" in r.detail for r in reports)
+    assert _longest_gap(_setpoint_times(ap)) <= 0.16
