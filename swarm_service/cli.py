@@ -9,6 +9,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from swarm_service.agent.learners import KINDS
 from swarm_service.errors import SwarmError
 
 
@@ -34,8 +35,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="override the Zenoh connect endpoints (repeatable)")
     a.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
                    help="override the Zenoh listen endpoints (repeatable)")
-    a.add_argument("--learner", choices=("rls", "rls-paper", "qr-solver", "fixed"),
-                   help="override the learner kind")
+    a.add_argument("--learner", choices=KINDS, help="override the learner kind")
     a.add_argument("--period-s", type=float, metavar="S", help="override the control period")
     a.add_argument("--inject-learner-delay-ms", type=float, metavar="MS",
                    help="test only: delay every learner step (shows the deadline fallback)")
@@ -49,8 +49,8 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--drones", type=int, default=3, help="number of drones (default 3)")
     d.add_argument("--duration", type=float, default=60.0, metavar="S",
                    help="flight time once airborne [s] (default 60)")
-    d.add_argument("--learner", choices=("rls", "rls-paper", "qr-solver", "fixed"),
-                   default="rls", help="learner kind (default rls)")
+    d.add_argument("--learner", choices=KINDS, default=KINDS[0],
+                   help=f"learner kind (default {KINDS[0]})")
     d.add_argument("--period-s", type=float, default=0.05, metavar="S",
                    help="control period (default 0.05)")
     d.add_argument("--inject-learner-delay-ms", type=float, metavar="MS",
@@ -103,41 +103,30 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: ``swarm agent`` flags that override a config key: (flag, argparse dest, config key).
+#: Their values go through the config's own checks (:func:`swarm_service.config.with_overrides`).
+AGENT_OVERRIDES = (
+    ("--mavlink", "mavlink", "agent.mavlink"),
+    ("--zenoh-connect", "zenoh_connect", "agent.zenoh_connect"),
+    ("--zenoh-listen", "zenoh_listen", "agent.zenoh_listen"),
+    ("--learner", "learner", "learner.kind"),
+    ("--period-s", "period_s", "timing.period_s"),
+    ("--inject-learner-delay-ms", "inject_learner_delay_ms", "learner.inject_delay_ms"),
+)
+
+
 def _agent(args: argparse.Namespace) -> int:
-    from dataclasses import replace
     from pathlib import Path
 
     from swarm_service import config
     from swarm_service.agent.runner import AgentOptions, run_agent
-    from swarm_service.errors import ConfigError
 
     cfg = config.load(args.config)
     cfg.agent(args.id)  # a clear error for an unknown id
-    changes: dict[str, object] = {}
-    if args.mavlink:
-        changes["mavlink"] = args.mavlink
-    if args.zenoh_connect:
-        changes["zenoh_connect"] = tuple(args.zenoh_connect)
-    if args.zenoh_listen:
-        changes["zenoh_listen"] = tuple(args.zenoh_listen)
-    if changes:
-        cfg = cfg.with_agent(args.id, **changes)
-    if args.learner:
-        cfg = replace(cfg, learner=replace(cfg.learner, kind=args.learner))
-    if args.period_s is not None:
-        if not 0.005 <= args.period_s <= 1.0:
-            raise ConfigError(f"--period-s: expected a number in [0.005, 1.0], found "
-                              f"{args.period_s}")
-        if args.period_s > cfg.timing.neighbour_stale_s:
-            raise ConfigError(f"--period-s: must be at most timing.neighbour_stale_s "
-                              f"({args.period_s} > {cfg.timing.neighbour_stale_s}); every "
-                              "neighbour state would be stale before the next tick")
-        cfg = replace(cfg, timing=replace(cfg.timing, period_s=args.period_s))
-    if args.inject_learner_delay_ms is not None:
-        if not args.inject_learner_delay_ms >= 0:
-            raise ConfigError("--inject-learner-delay-ms: expected a number >= 0")
-        cfg = replace(cfg, learner=replace(cfg.learner,
-                                           inject_delay_ms=args.inject_learner_delay_ms))
+    cfg = config.with_overrides(cfg, [
+        config.Override(key, getattr(args, dest), flag)
+        for flag, dest, key in AGENT_OVERRIDES if getattr(args, dest) not in (None, [], "")
+    ], agent_id=args.id)
     opts = AgentOptions(args.id, Path(args.log) if args.log else None,
                         Path(args.state_dir) if args.state_dir else None, args.quiet)
     return run_agent(cfg, opts)

@@ -12,19 +12,20 @@ import json
 import math
 import re
 import tomllib
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import MISSING, Field, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar, cast, get_args
 
+from swarm_service.agent.learners import KINDS
 from swarm_service.errors import ConfigError
 
 CONFIG_VERSION = 1
 Role = Literal["leader", "follower"]
-LearnerKind = Literal["rls", "rls-paper", "qr-solver", "fixed"]
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _BARE_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 _MAX_SHOWN = 80
+_T = TypeVar("_T")
 
 
 def _key(key: object) -> str:
@@ -48,26 +49,48 @@ def _show(v: object) -> str:
     return text if len(text) <= _MAX_SHOWN else text[: _MAX_SHOWN - 3] + "..."
 
 
+def _meta(kind: str, *, lo: float | None = None, hi: float | None = None,
+          lo_open: bool = False, choices: tuple[str, ...] = (),
+          table: str | None = None) -> dict[str, Any]:
+    """What :func:`parse` needs to read a field: its TOML kind and bounds (``lo_open``: the
+    lower bound is excluded; ``choices``: the allowed strings), written once on the field.
+    :func:`with_overrides` checks command-line values against the same ones.  ``table``: the
+    TOML table of a top-level :class:`SwarmConfig` field (``swarm``, ``weights``).  A required
+    key is ``field(metadata=_meta(...))``: no default."""
+    return {"kind": kind, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices,
+            "table": table}
+
+
+def _spec(kind: str, default: Any, **bounds: Any) -> Any:
+    """A config field with a default (see :func:`_meta`)."""
+    return field(default=default, metadata=_meta(kind, **bounds))
+
+
+_SECTION = {"section": True}
+"""Metadata of a :class:`SwarmConfig` field that is a TOML table read into its own frozen
+dataclass (every field of which has a default)."""
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """One drone."""
 
-    id: str
-    role: Role
-    mavlink: str
+    id: str = field(metadata=_meta("name"))
+    role: Role = field(metadata=_meta("str", choices=get_args(Role)))
+    mavlink: str = field(metadata=_meta("str"))
     """pymavlink-style connection string: ``tcp:127.0.0.1:5760``, ``udpin:0.0.0.0:14550``…"""
-    sysid: int
+    sysid: int = field(metadata=_meta("int", lo=1, hi=255))
     """Expected SYSID of the autopilot; the agent talks as (sysid, component 191)."""
-    offset_m: float = 0.0
+    offset_m: float = _spec("float", 0.0, lo=-1000.0, hi=1000.0)
     """Formation offset: altitude above (+) or below (-) the leader [m]."""
-    neighbours: tuple[str, ...] = ()
+    neighbours: tuple[str, ...] = _spec("str_list", ())
     """Static topology: agents this one listens to (followers only)."""
-    zenoh_listen: tuple[str, ...] = ()
-    zenoh_connect: tuple[str, ...] = ()
-    hold_north_m: float | None = None
+    zenoh_listen: tuple[str, ...] = _spec("str_list", ())
+    zenoh_connect: tuple[str, ...] = _spec("str_list", ())
+    hold_north_m: float | None = _spec("float", None, lo=-1e6, hi=1e6)
     """Horizontal hold point (local NED north); default: where the drone is at take-off."""
-    hold_east_m: float | None = None
-    signing_key_file: str | None = None
+    hold_east_m: float | None = _spec("float", None, lo=-1e6, hi=1e6)
+    signing_key_file: str | None = _spec("str", None)
     """MAVLink 2 signing key of this vehicle (overrides ``[mavlink] signing_key_file``)."""
 
 
@@ -75,74 +98,78 @@ class AgentConfig:
 class Phase:
     """One graph of a switching schedule: who listens to whom, for ``dwell_s``."""
 
-    dwell_s: float
-    edges: tuple[tuple[str, str], ...]
+    dwell_s: float = field(metadata=_meta("float", lo=0.01, hi=3600.0))
+    edges: tuple[tuple[str, str], ...] = ()
     """(listener, talker) pairs."""
 
 
 @dataclass(frozen=True)
 class TopologyConfig:
-    kind: Literal["static", "switching"] = "static"
-    preset: Literal["paper", "custom"] = "custom"
+    kind: Literal["static", "switching"] = _spec("str", "static",
+                                                 choices=("static", "switching"))
+    preset: Literal["paper", "custom"] = _spec("str", "custom", choices=("paper", "custom"))
     phases: tuple[Phase, ...] = ()
-    observer_gain: float = 5.0
+    observer_gain: float = _spec("float", 5.0, lo=0.0, hi=1000.0, lo_open=True)
     """Weight ``a_ij`` of every edge in eq. (9) [1/s] (the paper's Laplacians use 1)."""
+    dwell_s: float = _spec("float", 0.5, lo=0.01, hi=3600.0)
+    """Dwell of each graph of the ``paper`` preset [s]."""
 
 
 @dataclass(frozen=True)
 class LeaderProfile:
     """The A→B→A reference ``h*(t) = (low+high)/2 - (high-low)/2 cos(2π t/period)``."""
 
-    low_m: float = 2.0
-    high_m: float = 3.0
-    period_s: float = 30.0
-    kp_per_s2: float = 4.0
-    kv_per_s: float = 3.0
+    low_m: float = _spec("float", 2.0, lo=0.2, hi=1000.0)
+    high_m: float = _spec("float", 3.0, lo=0.2, hi=1000.0)
+    period_s: float = _spec("float", 30.0, lo=1.0, hi=3600.0)
+    kp_per_s2: float = _spec("float", 4.0, lo=0.0, hi=100.0, lo_open=True)
+    kv_per_s: float = _spec("float", 3.0, lo=0.0, hi=100.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    kind: LearnerKind = "rls"
-    mu: float = 0.998
-    warmup_samples: int = 100
-    min_samples_per_policy: int = 40
-    window_samples: int = 1000
+    kind: str = _spec("str", KINDS[0], choices=KINDS)
+    """A row of :data:`swarm_service.agent.learners.LEARNERS`."""
+    mu: float = _spec("float", 0.998, lo=0.0, hi=1.0, lo_open=True)
+    warmup_samples: int = _spec("int", 100, lo=1, hi=100000)
+    min_samples_per_policy: int = _spec("int", 40, lo=1, hi=100000)
+    window_samples: int = _spec("int", 1000, lo=16, hi=100000)
     """Not used by ``rls`` any more (its critic keeps its whole history, weighted by ``mu``);
     still accepted so that older configs load."""
-    deadline_s: float | None = None
+    deadline_s: float | None = _spec("float", None, lo=0.0, hi=10.0, lo_open=True)
     """Budget of one learner step [s]; default half the control period."""
-    exploration_u: float = 0.2
+    exploration_u: float = _spec("float", 0.2, lo=0.0, hi=1.0)
     """Exploration amplitude added to u (units of u; a_z = b u) while learning."""
-    qr_batch_s: float = 5.0
+    qr_batch_s: float = _spec("float", 5.0, lo=0.5, hi=600.0)
     """qr-solver: data window before its one batch update [s]."""
-    inject_delay_ms: float = 0.0
+    inject_delay_ms: float = _spec("float", 0.0, lo=0.0, hi=60000.0)
     """Test-only: delay every learner step by this much (shows the deadline fallback)."""
-    max_consecutive_rejections: int = 60
-    trust_region: float = 25.0
-    reference_radius: float = 0.5
+    max_consecutive_rejections: int = _spec("int", 60, lo=1, hi=100000)
+    trust_region: float = _spec("float", 25.0, lo=0.0, hi=1e6, lo_open=True)
+    reference_radius: float = _spec("float", 0.5, lo=0.0, hi=1e6, lo_open=True)
     """Candidates farther than this (relative) from the nominal Riccati gain are rejected."""
-    linear_features: bool = True
+    linear_features: bool = _spec("bool", True)
     """Give the LSTD-Q critic linear features too (unbiased under constant disturbances)."""
-    exogenous: bool = True
+    exogenous: bool = _spec("bool", True)
     """Give the LSTD-Q critic the formation point's climb rate as an extra state (drag and
     other real-vehicle terms act on it; without it the critic is biased by them)."""
-    relearn_after_s: float = 10.0
+    relearn_after_s: float = _spec("float", 10.0, lo=0.0, hi=86400.0)
     """After a freeze, restart with a fresh critic this much later (0: never)."""
-    max_relearns: int = 3
+    max_relearns: int = _spec("int", 3, lo=0, hi=1000)
     """Restarts allowed without an accepted update in between; then the freeze stays."""
-    p_trust_region: float = 10.0
+    p_trust_region: float = _spec("float", 10.0, lo=0.0, hi=1e9, lo_open=True)
     """A candidate whose P is farther than this (relative, Frobenius) from the model's
     Riccati P is rejected; ``p_diverged_after`` of them in a row freeze learning."""
-    p_diverged_after: int = 3
-    restart_after_rejections: int = 10
+    p_diverged_after: int = _spec("int", 3, lo=1, hi=1000)
+    restart_after_rejections: int = _spec("int", 10, lo=0, hi=100000)
     """A critic that proposed this many rejected candidates in a row is replaced by a fresh
     one (the gain in use flies on; counts as a restart, at most ``max_relearns`` without an
     accepted update; 0: never)."""
-    plant_change_mps2: float = 0.3
+    plant_change_mps2: float = _spec("float", 0.3, lo=0.0, hi=100.0)
     """A step of the filter's disturbance estimate this large means the vehicle changed
     (a payload): learning freezes, the vehicle is identified anew, the critic restarts
     centred on the new operating point (0: off)."""
-    plant_change_settle_s: float = 5.0
+    plant_change_settle_s: float = _spec("float", 5.0, lo=0.5, hi=600.0)
     """Shortest identification window after a change (at most twice this)."""
 
 
@@ -150,38 +177,38 @@ class LearnerConfig:
 class EstimatorConfig:
     """The vertical Kalman filter and the actuator model the learner assumes."""
 
-    actuator_lag_s: float | None = None
+    actuator_lag_s: float | None = _spec("float", None, lo=0.0, hi=2.0)
     """First-order lag of the autopilot's acceleration response [s].  Unset (the default):
     identified in flight from the first ``identify_s`` of exploration data, starting from
     ``INITIAL_LAG_S``; a number: that lag, not identified (0 = none, no filter)."""
-    identify_s: float = 8.0
+    identify_s: float = _spec("float", 8.0, lo=1.0, hi=600.0)
     """Seconds of regular flight the lag is identified over before learning starts."""
-    sensor_noise_p_m: float = 0.005
-    sensor_noise_v_mps: float = 0.01
-    process_noise_v: float = 1e-5
+    sensor_noise_p_m: float = _spec("float", 0.005, lo=1e-5, hi=10.0)
+    sensor_noise_v_mps: float = _spec("float", 0.01, lo=1e-5, hi=10.0)
+    process_noise_v: float = _spec("float", 1e-5, lo=1e-9, hi=100.0)
     """Variance per step the filter allows the climb rate beyond its model [(m/s)²].  Lower
     filters more (the critic's gain error fell from 0.25 to 0.06-0.11 going from 1e-4 to
     1e-5, offline) and leans more on the model, hence the disturbance state."""
-    disturbance_noise: float = 1e-5
+    disturbance_noise: float = _spec("float", 1e-5, lo=0.0, hi=100.0)
     """Variance per step of the acceleration-disturbance state [(m/s²)²]; 0: no such state
     (and no payload-change detection)."""
 
 
 @dataclass(frozen=True)
 class Limits:
-    accel_up_mps2: float = 4.0
-    accel_down_mps2: float = 4.0
-    horizontal_accel_mps2: float = 2.0
-    min_altitude_m: float = 0.5
-    max_altitude_m: float = 30.0
+    accel_up_mps2: float = _spec("float", 4.0, lo=0.1, hi=50.0)
+    accel_down_mps2: float = _spec("float", 4.0, lo=0.1, hi=9.8)
+    horizontal_accel_mps2: float = _spec("float", 2.0, lo=0.0, hi=20.0)
+    min_altitude_m: float = _spec("float", 0.5, lo=0.0, hi=1000.0)
+    max_altitude_m: float = _spec("float", 30.0, lo=0.5, hi=10000.0)
     """The altitude envelope: no formation point outside it is ever flown to, and the
     command brakes the vehicle before it leaves it by more than ``envelope_margin_m``."""
-    max_climb_mps: float = 2.0
-    max_descent_mps: float = 1.5
+    max_climb_mps: float = _spec("float", 2.0, lo=0.05, hi=50.0)
+    max_descent_mps: float = _spec("float", 1.5, lo=0.05, hi=50.0)
     """Vertical speed bounds of the command (further bounded by the autopilot's
     WPNAV_SPEED_UP / _DN or MPC_Z_VEL_MAX_UP / _DN, read at start-up)."""
-    envelope_margin_m: float = 0.5
-    start_altitude_m: float = 2.0
+    envelope_margin_m: float = _spec("float", 0.5, lo=0.0, hi=100.0)
+    start_altitude_m: float = _spec("float", 2.0, lo=0.3, hi=1000.0)
     """Take-off altitude of the leader; followers take off to start + offset."""
 
 
@@ -190,34 +217,35 @@ class ZenohConfig:
     """The ``[zenoh]`` table.  Path values may contain ``{id}``, replaced by the agent's id
     (one file per agent when several agents share a host and a config)."""
 
-    mode: Literal["peer", "client", "router"] = "peer"
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    multicast_scouting: bool = False
-    gossip_scouting: bool = True
+    mode: Literal["peer", "client", "router"] = _spec("str", "peer",
+                                                      choices=("peer", "client", "router"))
+    connect: tuple[str, ...] = _spec("str_list", ())
+    listen: tuple[str, ...] = _spec("str_list", ())
+    multicast_scouting: bool = _spec("bool", False)
+    gossip_scouting: bool = _spec("bool", True)
     """Peers learn each other's locators from their neighbours and connect directly; off:
     only the configured ``connect`` endpoints (and incoming sessions) are used."""
-    lease_s: float | None = None
-    reconnect_max_s: float | None = None
+    lease_s: float | None = _spec("float", None, lo=0.1, hi=3600.0)
+    reconnect_max_s: float | None = _spec("float", None, lo=0.1, hi=600.0)
     """Longest wait between attempts to reach a lost router/peer [s] (zenoh: up to 4 s)."""
-    user_password_file: str | None = None
+    user_password_file: str | None = _spec("str", None)
     """This agent's zenoh password (one line, mode 600); its zenoh user name is its id."""
-    user_password_dictionary: str | None = None
+    user_password_dictionary: str | None = _spec("str", None)
     """``user:password`` lines of everyone allowed to connect *to* this node (peers that
     listen; in client mode the router holds it)."""
-    acl: bool = False
+    acl: bool = _spec("bool", False)
     """Load the per-agent access-control policy (each agent publishes only under its own
     key prefix) on this node.  Peer mode only: in client mode the router enforces it.  It
     names each agent by its zenoh user (``user_password_file``) and/or, with ``tls_mtls``, by
     its certificate's common name (both set: a link must show both)."""
-    acl_operators: tuple[str, ...] = ("operator",)
+    acl_operators: tuple[str, ...] = _spec("name_list", ("operator",))
     """Zenoh user names allowed to send commands to every agent (the monitor's)."""
-    tls_root_ca: str | None = None
-    tls_cert: str | None = None
-    tls_key: str | None = None
-    tls_mtls: bool = False
+    tls_root_ca: str | None = _spec("str", None)
+    tls_cert: str | None = _spec("str", None)
+    tls_key: str | None = _spec("str", None)
+    tls_mtls: bool = _spec("bool", False)
     """Mutual TLS: present ``tls_cert`` when connecting and require peers' certificates."""
-    tls_verify_name: bool = True
+    tls_verify_name: bool = _spec("bool", True)
     """Check the listener's certificate name (SAN) against the host connected to."""
 
     def path(self, value: str | None, agent_id: str) -> str | None:
@@ -235,23 +263,23 @@ class MavlinkConfig:
     timestamp persists in ``<state_dir>/<agent id>/signing_timestamp``.
     """
 
-    signing_key_file: str | None = None
-    signing_link_id: int = 0
+    signing_key_file: str | None = _spec("str", None)
+    signing_link_id: int = _spec("int", 0, lo=0, hi=255)
     """Link id in our signatures (0..255); a stream is (link id, sysid, compid)."""
-    require_signed_telemetry: bool = True
+    require_signed_telemetry: bool = _spec("bool", True)
     """Drop every unsigned frame from the autopilot (false only for debugging a setup)."""
 
 
 @dataclass(frozen=True)
 class TimingConfig:
-    period_s: float = 0.05
-    ready_timeout_s: float = 120.0
+    period_s: float = _spec("float", 0.05, lo=0.005, hi=1.0)
+    ready_timeout_s: float = _spec("float", 120.0, lo=0.0, hi=3600.0)
     """How long to retry GUIDED/arm while the autopilot is not ready (EKF start-up)."""
-    connect_timeout_s: float = 30.0
-    neighbour_stale_s: float = 0.5
-    link_lost_s: float = 1.0
+    connect_timeout_s: float = _spec("float", 30.0, lo=0.1, hi=3600.0)
+    neighbour_stale_s: float = _spec("float", 0.5, lo=0.01, hi=60.0)
+    link_lost_s: float = _spec("float", 1.0, lo=0.05, hi=60.0)
     """Autopilot link lost when the position stream is older than this."""
-    heartbeat_lost_s: float = 5.0
+    heartbeat_lost_s: float = _spec("float", 5.0, lo=1.0, hi=60.0)
     """... or when no HEARTBEAT came for this long (1 Hz: five missed, like FS_GCS_TIMEOUT);
     the position stream is the fast detector, HEARTBEATs carry mode and arming.  From half
     this age on, while the position stream is fresh, the agent asks for a HEARTBEAT once a
@@ -263,40 +291,41 @@ class FailsafeSettings:
     """``[failsafe]``: the agent's own timers (the autopilot's GUID_TIMEOUT / FS_GCS_TIMEOUT /
     COM_OF_LOSS_T act on their own, after ours)."""
 
-    leader_lost_s: float = 3.0
-    leader_land_s: float = 10.0
-    clear_s: float = 1.0
-    max_jump_m: float = 5.0
-    max_speed_mps: float = 10.0
-    plausible_margin_m: float = 2.0
+    leader_lost_s: float = _spec("float", 3.0, lo=0.1, hi=600.0)
+    leader_land_s: float = _spec("float", 10.0, lo=0.2, hi=3600.0)
+    clear_s: float = _spec("float", 1.0, lo=0.0, hi=600.0)
+    max_jump_m: float = _spec("float", 5.0, lo=0.01, hi=1e4, lo_open=True)
+    max_speed_mps: float = _spec("float", 10.0, lo=0.01, hi=1e3, lo_open=True)
+    plausible_margin_m: float = _spec("float", 2.0, lo=0.0, hi=1e4)
     """A neighbour's altitude and leader estimate beyond ``limits`` ± this are implausible."""
-    quarantine_after: int = 5
+    quarantine_after: int = _spec("int", 5, lo=1, hi=10_000)
     """Implausible states within ``quarantine_window_s`` that quarantine a neighbour."""
-    quarantine_window_s: float = 2.0
-    quarantine_s: float = 5.0
+    quarantine_window_s: float = _spec("float", 2.0, lo=0.01, hi=3600.0)
+    quarantine_s: float = _spec("float", 5.0, lo=0.01, hi=3600.0)
     """How long a quarantined neighbour is ignored (keep it below leader_land_s -
     leader_lost_s, so that a wrongly quarantined leader costs a hold, not a landing)."""
 
 
 @dataclass(frozen=True)
 class SwarmConfig:
-    name: str
+    name: str = field(metadata=_meta("name", table="swarm"))
     agents: tuple[AgentConfig, ...]
     topology: TopologyConfig = field(default_factory=TopologyConfig)
-    leader_profile: LeaderProfile = field(default_factory=LeaderProfile)
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    limits: Limits = field(default_factory=Limits)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    timing: TimingConfig = field(default_factory=TimingConfig)
-    failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
-    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
-    problem: str = "altitude"
-    Q_diag: tuple[float, ...] = (0.5, 5.0, 40.0, 20.0)
-    R_diag: tuple[float, ...] = (1.0,)
-    Q_accel: float = 0.5
+    """Read after ``[[agents]]`` (its phases name them), not generically."""
+    leader_profile: LeaderProfile = field(default_factory=LeaderProfile, metadata=_SECTION)
+    learner: LearnerConfig = field(default_factory=LearnerConfig, metadata=_SECTION)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig, metadata=_SECTION)
+    limits: Limits = field(default_factory=Limits, metadata=_SECTION)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig, metadata=_SECTION)
+    timing: TimingConfig = field(default_factory=TimingConfig, metadata=_SECTION)
+    failsafe: FailsafeSettings = field(default_factory=FailsafeSettings, metadata=_SECTION)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig, metadata=_SECTION)
+    problem: str = _spec("str", "altitude", choices=("altitude",), table="swarm")
+    Q_diag: tuple[float, ...] = _spec("float_list", (0.5, 5.0, 40.0, 20.0), table="weights")
+    R_diag: tuple[float, ...] = _spec("float_list", (1.0,), table="weights")
+    Q_accel: float = _spec("float", 0.5, lo=0.0, hi=1e6, table="weights")
     """Weight on the actual acceleration (lag state) when the actuator lag is modelled."""
-    state_dir: str = "state"
+    state_dir: str = _spec("str", "state", table="swarm")
     source: str = ""
 
     def agent(self, agent_id: str) -> AgentConfig:
@@ -316,7 +345,7 @@ class SwarmConfig:
         return tuple(a for a in self.agents if a.role == "follower")
 
     def with_agent(self, agent_id: str, **changes: Any) -> SwarmConfig:
-        """A copy with one agent's fields replaced (CLI overrides)."""
+        """A copy with one agent's fields replaced, unchecked (checked: :func:`with_overrides`)."""
         agents = tuple(replace(a, **changes) if a.id == agent_id else a for a in self.agents)
         return replace(self, agents=agents)
 
@@ -395,6 +424,8 @@ def _check(name: str, v: Any, kind: str, lo: float | None = None, hi: float | No
         if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
             raise bad("a list of strings")
         return tuple(v)
+    if kind == "name_list":
+        return tuple(_check(name, s, "name") for s in _check(name, v, "str_list"))
     if kind == "float_list":
         if (not isinstance(v, list) or not v or not all(
                 isinstance(s, (int, float)) and not isinstance(s, bool) and _finite(s)
@@ -411,6 +442,31 @@ def _finite(x: float) -> bool:
         return False
 
 
+
+def _bounds(f: Field[Any]) -> dict[str, Any]:
+    m = f.metadata
+    return {"lo": m["lo"], "hi": m["hi"], "lo_open": m["lo_open"], "choices": m["choices"]}
+
+
+def _read(cls: type, sec: _Section, table: str | None = None) -> dict[str, Any]:
+    """Every :func:`_spec` field of ``cls`` (of TOML table ``table``) read from ``sec``: a
+    missing key takes the field's default, a field without one is required."""
+    out: dict[str, Any] = {}
+    for f in fields(cls):
+        if "kind" not in f.metadata or f.metadata["table"] != table:
+            continue
+        default = ... if f.default is MISSING else f.default
+        out[f.name] = sec.get(f.name, f.metadata["kind"], default, **_bounds(f))
+    return out
+
+
+def _read_section(top: _Section, key: str, cls: type[_T]) -> _T:
+    sec = top.section(key)
+    values = _read(cls, sec)
+    sec.done()
+    return cls(**values)
+
+
 def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     """Build a :class:`SwarmConfig` from a parsed TOML mapping, validating everything."""
     top = _Section("", data)
@@ -418,179 +474,145 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
     if version != CONFIG_VERSION:
         raise ConfigError(f"version: this swarm-service reads version {CONFIG_VERSION} files, "
                           f"found {_show(version)}")
-    sw = top.section("swarm")
-    name = sw.get("name", "name")
-    problem = sw.get("problem", "str", "altitude", choices=("altitude",))
-    state_dir = sw.get("state_dir", "str", "state")
-    sw.done()
+    top_fields: dict[str, Any] = {}
+    for table in ("swarm", "weights"):
+        sec = top.section(table)
+        top_fields.update(_read(SwarmConfig, sec, table))
+        sec.done()
+    for f in fields(SwarmConfig):
+        if f.metadata.get("section"):
+            top_fields[f.name] = _read_section(top, f.name, cast(type, f.default_factory))
+    agents = _read_agents(data.get("agents"))
+    top.used.add("agents")
+    _check_agents(agents)
+    topology = _read_topology(top.section("topology"), agents)
+    top.done()
+    cfg = SwarmConfig(agents=agents, topology=topology, source=source, **top_fields)
+    _validate(cfg)
+    return cfg
 
-    t = top.section("timing")
-    timing = TimingConfig(
-        period_s=t.get("period_s", "float", 0.05, lo=0.005, hi=1.0),
-        ready_timeout_s=t.get("ready_timeout_s", "float", 120.0, lo=0.0, hi=3600.0),
-        connect_timeout_s=t.get("connect_timeout_s", "float", 30.0, lo=0.1, hi=3600.0),
-        neighbour_stale_s=t.get("neighbour_stale_s", "float", 0.5, lo=0.01, hi=60.0),
-        link_lost_s=t.get("link_lost_s", "float", 1.0, lo=0.05, hi=60.0),
-        heartbeat_lost_s=t.get("heartbeat_lost_s", "float", 5.0, lo=1.0, hi=60.0),
-    )
-    t.done()
-    if timing.neighbour_stale_s < timing.period_s:
-        raise ConfigError(f"timing.neighbour_stale_s: must be at least timing.period_s "
-                          f"({timing.neighbour_stale_s} < {timing.period_s}); every neighbour "
-                          "state would be stale before the next tick")
 
-    fs = top.section("failsafe")
-    failsafe = FailsafeSettings(
-        leader_lost_s=fs.get("leader_lost_s", "float", 3.0, lo=0.1, hi=600.0),
-        leader_land_s=fs.get("leader_land_s", "float", 10.0, lo=0.2, hi=3600.0),
-        clear_s=fs.get("clear_s", "float", 1.0, lo=0.0, hi=600.0),
-        max_jump_m=fs.get("max_jump_m", "float", 5.0, lo=0.01, hi=1e4, lo_open=True),
-        max_speed_mps=fs.get("max_speed_mps", "float", 10.0, lo=0.01, hi=1e3, lo_open=True),
-        plausible_margin_m=fs.get("plausible_margin_m", "float", 2.0, lo=0.0, hi=1e4),
-        quarantine_after=fs.get("quarantine_after", "int", 5, lo=1, hi=10_000),
-        quarantine_window_s=fs.get("quarantine_window_s", "float", 2.0, lo=0.01, hi=3600.0),
-        quarantine_s=fs.get("quarantine_s", "float", 5.0, lo=0.01, hi=3600.0),
-    )
-    fs.done()
-    if failsafe.leader_land_s <= failsafe.leader_lost_s:
-        raise ConfigError("failsafe.leader_land_s: must be longer than failsafe.leader_lost_s "
-                          f"({failsafe.leader_land_s} <= {failsafe.leader_lost_s})")
+def _read_agents(raw: Any) -> tuple[AgentConfig, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("agents: expected at least one [[agents]] table")
+    agents = []
+    for i, ra in enumerate(raw):
+        sa = _Section(f"agents[{i}]", ra)
+        agents.append(AgentConfig(**_read(AgentConfig, sa)))
+        sa.done()
+    return tuple(agents)
 
-    lp = top.section("leader_profile")
-    profile = LeaderProfile(
-        low_m=lp.get("low_m", "float", 2.0, lo=0.2, hi=1000.0),
-        high_m=lp.get("high_m", "float", 3.0, lo=0.2, hi=1000.0),
-        period_s=lp.get("period_s", "float", 30.0, lo=1.0, hi=3600.0),
-        kp_per_s2=lp.get("kp_per_s2", "float", 4.0, lo=0.0, hi=100.0, lo_open=True),
-        kv_per_s=lp.get("kv_per_s", "float", 3.0, lo=0.0, hi=100.0, lo_open=True),
-    )
-    lp.done()
-    if profile.high_m < profile.low_m:
-        raise ConfigError("leader_profile.high_m: must be >= leader_profile.low_m")
 
-    ln = top.section("learner")
-    learner = LearnerConfig(
-        kind=ln.get("kind", "str", "rls", choices=("rls", "rls-paper", "qr-solver", "fixed")),
-        mu=ln.get("mu", "float", 0.998, lo=0.0, hi=1.0, lo_open=True),
-        warmup_samples=ln.get("warmup_samples", "int", 100, lo=1, hi=100000),
-        min_samples_per_policy=ln.get("min_samples_per_policy", "int", 40, lo=1, hi=100000),
-        window_samples=ln.get("window_samples", "int", 1000, lo=16, hi=100000),
-        deadline_s=ln.get("deadline_s", "float", None, lo=0.0, hi=10.0, lo_open=True),
-        exploration_u=ln.get("exploration_u", "float", 0.2, lo=0.0, hi=1.0),
-        qr_batch_s=ln.get("qr_batch_s", "float", 5.0, lo=0.5, hi=600.0),
-        inject_delay_ms=ln.get("inject_delay_ms", "float", 0.0, lo=0.0, hi=60000.0),
-        max_consecutive_rejections=ln.get("max_consecutive_rejections", "int", 60, lo=1,
-                                          hi=100000),
-        trust_region=ln.get("trust_region", "float", 25.0, lo=0.0, hi=1e6, lo_open=True),
-        reference_radius=ln.get("reference_radius", "float", 0.5, lo=0.0, hi=1e6,
-                                lo_open=True),
-        linear_features=ln.get("linear_features", "bool", True),
-        exogenous=ln.get("exogenous", "bool", True),
-        relearn_after_s=ln.get("relearn_after_s", "float", 10.0, lo=0.0, hi=86400.0),
-        max_relearns=ln.get("max_relearns", "int", 3, lo=0, hi=1000),
-        p_trust_region=ln.get("p_trust_region", "float", 10.0, lo=0.0, hi=1e9, lo_open=True),
-        p_diverged_after=ln.get("p_diverged_after", "int", 3, lo=1, hi=1000),
-        restart_after_rejections=ln.get("restart_after_rejections", "int", 10, lo=0,
-                                        hi=100000),
-        plant_change_mps2=ln.get("plant_change_mps2", "float", 0.3, lo=0.0, hi=100.0),
-        plant_change_settle_s=ln.get("plant_change_settle_s", "float", 5.0, lo=0.5,
-                                     hi=600.0),
-    )
-    ln.done()
+def _read_topology(tp: _Section, agents: tuple[AgentConfig, ...]) -> TopologyConfig:
+    values = _read(TopologyConfig, tp)
+    raw_phases = tp.data.get("phases", [])
+    tp.used.add("phases")
+    tp.done()
+    phases: list[Phase] = []
+    if values["kind"] == "switching" and values["preset"] == "paper":
+        fl = [a.id for a in agents if a.role == "follower"]
+        if len(fl) != 2:
+            raise ConfigError("topology.preset: 'paper' (T1/T2) needs exactly 2 followers, "
+                              f"found {len(fl)}; give explicit [[topology.phases]]")
+        lead = next(a.id for a in agents if a.role == "leader")
+        dwell = values["dwell_s"]
+        phases = [Phase(dwell, ((fl[0], lead),)), Phase(dwell, ((fl[1], lead),))]
+    elif values["kind"] == "switching":
+        if not isinstance(raw_phases, list) or not raw_phases:
+            raise ConfigError("topology.phases: a switching topology needs at least one "
+                              "[[topology.phases]] (or preset = 'paper')")
+        for j, rp in enumerate(raw_phases):
+            ps = _Section(f"topology.phases[{j}]", rp)
+            d = _read(Phase, ps)
+            ed = ps.data.get("edges")
+            ps.used.add("edges")
+            ps.done()
+            if not isinstance(ed, list) or not all(
+                    isinstance(e, list) and len(e) == 2 and all(isinstance(s, str) for s in e)
+                    for e in ed):
+                raise ConfigError(f"topology.phases[{j}].edges: expected a list of "
+                                  "[listener, talker] pairs")
+            phases.append(Phase(edges=tuple((e[0], e[1]) for e in ed), **d))
+    return TopologyConfig(phases=tuple(phases), **values)
 
-    es = top.section("estimator")
-    estimator = EstimatorConfig(
-        actuator_lag_s=es.get("actuator_lag_s", "float", None, lo=0.0, hi=2.0),
-        identify_s=es.get("identify_s", "float", 8.0, lo=1.0, hi=600.0),
-        sensor_noise_p_m=es.get("sensor_noise_p_m", "float", 0.005, lo=1e-5, hi=10.0),
-        sensor_noise_v_mps=es.get("sensor_noise_v_mps", "float", 0.01, lo=1e-5, hi=10.0),
-        process_noise_v=es.get("process_noise_v", "float", 1e-5, lo=1e-9, hi=100.0),
-        disturbance_noise=es.get("disturbance_noise", "float", 1e-5, lo=0.0, hi=100.0),
-    )
-    es.done()
 
-    w = top.section("weights")
-    Q = w.get("Q_diag", "float_list", (0.5, 5.0, 40.0, 20.0))
-    R = w.get("R_diag", "float_list", (1.0,))
-    Q_accel = w.get("Q_accel", "float", 0.5, lo=0.0, hi=1e6)
-    w.done()
+# ------------------------------------------------------------------ cross-field rules
+
+
+@dataclass(frozen=True)
+class _Order:
+    """``lo <= hi`` (``strict``: ``lo < hi``) between two keys of one config.  A file that
+    breaks it is told at ``blame`` (``"lo"`` or ``"hi"``); an override of either key is told
+    at its own flag, so each message says what to change."""
+
+    lo: str
+    hi: str
+    strict: bool
+    blame: Literal["lo", "hi"]
+    hi_says: str
+    lo_says: str
+    why: str = ""
+
+    def check(self, cfg: SwarmConfig, names: Mapping[str, str]) -> None:
+        a, b = _value(cfg, self.lo), _value(cfg, self.hi)
+        if a < b or (a == b and not self.strict):
+            return
+        # an override of one side is told at its own flag; else the rule's key is
+        on_lo = self.lo in names if (self.lo in names) != (self.hi in names) \
+            else self.blame == "lo"
+        why = f"; {self.why}" if self.why else ""
+        if on_lo:
+            op = ">=" if self.strict else ">"
+            raise ConfigError(f"{names.get(self.lo, self.lo)}: {self.lo_says} {self.hi} "
+                              f"({a} {op} {b}){why}")
+        op = "<=" if self.strict else "<"
+        raise ConfigError(f"{names.get(self.hi, self.hi)}: {self.hi_says} {self.lo} "
+                          f"({b} {op} {a}){why}")
+
+
+def _value(cfg: SwarmConfig, key: str) -> Any:
+    section, name = key.split(".")
+    return getattr(getattr(cfg, section), name)
+
+
+_ORDERS = (
+    _Order("timing.period_s", "timing.neighbour_stale_s", False, "hi", "must be at least",
+           "must be at most", "every neighbour state would be stale before the next tick"),
+    _Order("failsafe.leader_lost_s", "failsafe.leader_land_s", True, "hi",
+           "must be longer than", "must be shorter than"),
+    _Order("leader_profile.low_m", "leader_profile.high_m", False, "hi", "must be >=",
+           "must be <="),
+    _Order("limits.min_altitude_m", "limits.max_altitude_m", True, "lo", "must be above",
+           "must be below"),
+)
+
+
+def _validate(cfg: SwarmConfig, names: Mapping[str, str] | None = None) -> None:
+    """Every rule across fields, on a built config (after :func:`parse` and after
+    :func:`with_overrides`; ``names``: overridden key -> the flag that set it)."""
+    names = names or {}
+    for rule in _ORDERS:
+        rule.check(cfg, names)
+    _check_weights(cfg)
+    _check_zenoh(cfg.zenoh)
+    _check_agents(cfg.agents)
+    _check_topology(cfg.agents, cfg.topology)
+    _check_paths_to_leader(cfg.agents, cfg.topology)
+    _check_formation_altitudes(cfg.agents, cfg.limits, cfg.leader_profile)
+    _check_distinct_endpoints(cfg.agents)
+
+
+def _check_weights(cfg: SwarmConfig) -> None:
+    Q, R = cfg.Q_diag, cfg.R_diag
     if len(Q) != 4 or any(q < 0 for q in Q):
         raise ConfigError("weights.Q_diag: expected 4 non-negative numbers, found "
                           f"{_show(list(Q))}")
     if len(R) != 1 or R[0] <= 0:
         raise ConfigError(f"weights.R_diag: expected 1 positive number, found {_show(list(R))}")
 
-    lm = top.section("limits")
-    limits = Limits(
-        accel_up_mps2=lm.get("accel_up_mps2", "float", 4.0, lo=0.1, hi=50.0),
-        accel_down_mps2=lm.get("accel_down_mps2", "float", 4.0, lo=0.1, hi=9.8),
-        horizontal_accel_mps2=lm.get("horizontal_accel_mps2", "float", 2.0, lo=0.0, hi=20.0),
-        min_altitude_m=lm.get("min_altitude_m", "float", 0.5, lo=0.0, hi=1000.0),
-        max_altitude_m=lm.get("max_altitude_m", "float", 30.0, lo=0.5, hi=10000.0),
-        max_climb_mps=lm.get("max_climb_mps", "float", 2.0, lo=0.05, hi=50.0),
-        max_descent_mps=lm.get("max_descent_mps", "float", 1.5, lo=0.05, hi=50.0),
-        envelope_margin_m=lm.get("envelope_margin_m", "float", 0.5, lo=0.0, hi=100.0),
-        start_altitude_m=lm.get("start_altitude_m", "float", 2.0, lo=0.3, hi=1000.0),
-    )
-    lm.done()
-    if limits.min_altitude_m >= limits.max_altitude_m:
-        raise ConfigError(f"limits.min_altitude_m: must be below limits.max_altitude_m "
-                          f"({limits.min_altitude_m} >= {limits.max_altitude_m})")
 
-    z = top.section("zenoh")
-    zen = ZenohConfig(
-        mode=z.get("mode", "str", "peer", choices=("peer", "client", "router")),
-        connect=z.get("connect", "str_list", ()),
-        listen=z.get("listen", "str_list", ()),
-        multicast_scouting=z.get("multicast_scouting", "bool", False),
-        gossip_scouting=z.get("gossip_scouting", "bool", True),
-        lease_s=z.get("lease_s", "float", None, lo=0.1, hi=3600.0),
-        reconnect_max_s=z.get("reconnect_max_s", "float", None, lo=0.1, hi=600.0),
-        user_password_file=z.get("user_password_file", "str", None),
-        tls_root_ca=z.get("tls_root_ca", "str", None),
-        tls_cert=z.get("tls_cert", "str", None),
-        tls_key=z.get("tls_key", "str", None),
-        tls_mtls=z.get("tls_mtls", "bool", False),
-        tls_verify_name=z.get("tls_verify_name", "bool", True),
-        user_password_dictionary=z.get("user_password_dictionary", "str", None),
-        acl=z.get("acl", "bool", False),
-        acl_operators=tuple(_check("zenoh.acl_operators", o, "name")
-                            for o in z.get("acl_operators", "str_list", ("operator",))),
-    )
-    z.done()
-    _check_zenoh(zen)
-
-    mv = top.section("mavlink")
-    mav = MavlinkConfig(
-        signing_key_file=mv.get("signing_key_file", "str", None),
-        signing_link_id=mv.get("signing_link_id", "int", 0, lo=0, hi=255),
-        require_signed_telemetry=mv.get("require_signed_telemetry", "bool", True),
-    )
-    mv.done()
-
-    raw_agents = data.get("agents")
-    top.used.add("agents")
-    if not isinstance(raw_agents, list) or not raw_agents:
-        raise ConfigError("agents: expected at least one [[agents]] table")
-    agents: list[AgentConfig] = []
-    for i, ra in enumerate(raw_agents):
-        sa = _Section(f"agents[{i}]", ra)
-        hn = sa.get("hold_north_m", "float", None, lo=-1e6, hi=1e6)
-        he = sa.get("hold_east_m", "float", None, lo=-1e6, hi=1e6)
-        agents.append(AgentConfig(
-            id=sa.get("id", "name"),
-            role=sa.get("role", "str", choices=("leader", "follower")),
-            mavlink=sa.get("mavlink", "str"),
-            sysid=sa.get("sysid", "int", lo=1, hi=255),
-            offset_m=sa.get("offset_m", "float", 0.0, lo=-1000.0, hi=1000.0),
-            neighbours=sa.get("neighbours", "str_list", ()),
-            zenoh_listen=sa.get("zenoh_listen", "str_list", ()),
-            zenoh_connect=sa.get("zenoh_connect", "str_list", ()),
-            hold_north_m=hn,
-            hold_east_m=he,
-            signing_key_file=sa.get("signing_key_file", "str", None),
-        ))
-        sa.done()
+def _check_agents(agents: tuple[AgentConfig, ...]) -> None:
+    """Unique ids and SYSIDs, exactly one leader, at offset 0."""
     ids = [a.id for a in agents]
     for i, a in enumerate(agents):
         if ids.index(a.id) != i:
@@ -607,68 +629,83 @@ def parse(data: Mapping[str, Any], source: str = "") -> SwarmConfig:
         raise ConfigError(f"agents[{ids.index(leaders[0].id)}].offset_m: the leader defines "
                           "the formation; its offset must be 0")
 
-    tp = top.section("topology")
-    kind = tp.get("kind", "str", "static", choices=("static", "switching"))
-    preset = tp.get("preset", "str", "custom", choices=("paper", "custom"))
-    gain = tp.get("observer_gain", "float", 5.0, lo=0.0, hi=1000.0, lo_open=True)
-    dwell = tp.get("dwell_s", "float", 0.5, lo=0.01, hi=3600.0)
-    phases: list[Phase] = []
-    raw_phases = tp.data.get("phases", [])
-    tp.used.add("phases")
-    tp.done()
-    if kind == "switching":
-        if preset == "paper":
-            fl = [a.id for a in agents if a.role == "follower"]
-            if len(fl) != 2:
-                raise ConfigError("topology.preset: 'paper' (T1/T2) needs exactly 2 followers, "
-                                  f"found {len(fl)}; give explicit [[topology.phases]]")
-            lead = leaders[0].id
-            phases = [Phase(dwell, ((fl[0], lead),)), Phase(dwell, ((fl[1], lead),))]
-        else:
-            if not isinstance(raw_phases, list) or not raw_phases:
-                raise ConfigError("topology.phases: a switching topology needs at least one "
-                                  "[[topology.phases]] (or preset = 'paper')")
-            for j, rp in enumerate(raw_phases):
-                ps = _Section(f"topology.phases[{j}]", rp)
-                d = ps.get("dwell_s", "float", lo=0.01, hi=3600.0)
-                ed = ps.data.get("edges")
-                ps.used.add("edges")
-                ps.done()
-                if not isinstance(ed, list) or not all(
-                        isinstance(e, list) and len(e) == 2 and all(isinstance(s, str) for s in e)
-                        for e in ed):
-                    raise ConfigError(f"topology.phases[{j}].edges: expected a list of "
-                                      "[listener, talker] pairs")
-                phases.append(Phase(d, tuple((e[0], e[1]) for e in ed)))
-        for j, ph in enumerate(phases):
+
+def _check_topology(agents: tuple[AgentConfig, ...], topology: TopologyConfig) -> None:
+    """Every edge names known agents; the leader listens to no one."""
+    ids = [a.id for a in agents]
+    lead = next(a.id for a in agents if a.role == "leader")
+    if topology.kind == "switching":
+        for j, ph in enumerate(topology.phases):
             for li, ta in ph.edges:
                 for who in (li, ta):
                     if who not in ids:
                         raise ConfigError(f"topology.phases[{j}].edges: unknown agent {_show(who)}")
-                if li == leaders[0].id:
+                if li == lead:
                     raise ConfigError(f"topology.phases[{j}].edges: the leader listens to no one")
-    else:
-        for i, a in enumerate(agents):
-            for nb in a.neighbours:
-                if nb not in ids or nb == a.id:
-                    raise ConfigError(f"agents[{i}].neighbours: unknown agent {_show(nb)}")
-            if a.role == "leader" and a.neighbours:
-                raise ConfigError(f"agents[{i}].neighbours: the leader listens to no one")
-    topology = TopologyConfig(kind=kind, preset=preset, phases=tuple(phases),
-                              observer_gain=gain)
-    top.done()
-    _check_paths_to_leader(agents, topology)
-    _check_formation_altitudes(agents, limits, profile)
-    _check_distinct_endpoints(agents)
-    return SwarmConfig(name=name, agents=tuple(agents), topology=topology,
-                       leader_profile=profile, learner=learner, estimator=estimator,
-                       limits=limits, zenoh=zen, mavlink=mav,
-                       timing=timing, failsafe=failsafe, problem=problem, Q_diag=Q, R_diag=R,
-                       Q_accel=Q_accel,
-                       state_dir=state_dir, source=source)
+        return
+    for i, a in enumerate(agents):
+        for nb in a.neighbours:
+            if nb not in ids or nb == a.id:
+                raise ConfigError(f"agents[{i}].neighbours: unknown agent {_show(nb)}")
+        if a.role == "leader" and a.neighbours:
+            raise ConfigError(f"agents[{i}].neighbours: the leader listens to no one")
 
 
-def _check_paths_to_leader(agents: list[AgentConfig], topology: TopologyConfig) -> None:
+# ------------------------------------------------------------------ command-line overrides
+
+
+@dataclass(frozen=True)
+class Override:
+    """One command-line value for a config key: ``timing.period_s``, ``learner.kind``, or
+    ``agent.<field>`` (the agent the process runs as)."""
+
+    key: str
+    value: object
+    flag: str
+    """How the user spelled it (``--period-s``): every error about it names this."""
+
+
+def _field_of(key: str) -> tuple[str, Field[Any]]:
+    section, _, name = key.partition(".")
+    cls = AgentConfig if section == "agent" else next(
+        (cast(type, f.default_factory) for f in fields(SwarmConfig)
+         if f.name == section and f.metadata.get("section")), None)
+    spec = next((f for f in fields(cls) if f.name == name and "kind" in f.metadata), None) \
+        if cls is not None else None
+    if spec is None:
+        raise AssertionError(f"{key}: not an overridable config key")
+    return section, spec
+
+
+def check_value(key: str, value: object, flag: str) -> Any:
+    """``value`` checked against the bounds of config key ``key`` (named ``flag`` in the
+    error); returns it as the config holds it (floats as floats, lists as tuples)."""
+    _, f = _field_of(key)
+    return _check(flag, value, f.metadata["kind"], **_bounds(f))
+
+
+def with_overrides(cfg: SwarmConfig, overrides: Iterable[Override],
+                   agent_id: str | None = None) -> SwarmConfig:
+    """A copy of ``cfg`` with command-line values applied through the file's own checks:
+    each value against its field's bounds, then every cross-field rule again (an error
+    names the flag when the rule is about it)."""
+    names: dict[str, str] = {}
+    for ov in overrides:
+        section, f = _field_of(ov.key)
+        value = check_value(ov.key, ov.value, ov.flag)
+        if section == "agent":
+            if agent_id is None:
+                raise AssertionError(f"{ov.key}: an agent override needs agent_id")
+            cfg.agent(agent_id)  # a clear error for an unknown id
+            cfg = cfg.with_agent(agent_id, **{f.name: value})
+        else:
+            cfg = replace(cfg, **{section: replace(getattr(cfg, section), **{f.name: value})})
+        names[ov.key] = ov.flag
+    _validate(cfg, names)
+    return cfg
+
+
+def _check_paths_to_leader(agents: Sequence[AgentConfig], topology: TopologyConfig) -> None:
     """Every follower must hear the leader, directly or through other followers (in a
     switching topology: in the union of its graphs); otherwise its observer never learns the
     leader's state and it hovers off formation forever."""
@@ -700,7 +737,7 @@ def _check_paths_to_leader(agents: list[AgentConfig], topology: TopologyConfig) 
                           "hover off formation forever")
 
 
-def _check_formation_altitudes(agents: list[AgentConfig], limits: Limits,
+def _check_formation_altitudes(agents: Sequence[AgentConfig], limits: Limits,
                                profile: LeaderProfile) -> None:
     """Every formation altitude (take-off: start + offset; in flight: the leader's profile
     + offset) must lie inside ``[limits.min_altitude_m, limits.max_altitude_m]``: the
@@ -765,7 +802,7 @@ def _zenoh_socket(text: str) -> tuple[str, str, str, str] | None:
     return "bind", proto.lower(), _LOOPBACK.get(host, host), str(int(port))
 
 
-def _check_distinct_endpoints(agents: list[AgentConfig]) -> None:
+def _check_distinct_endpoints(agents: Sequence[AgentConfig]) -> None:
     """Two agents on one MAVLink endpoint fly one vehicle (or wait for a SYSID that never
     comes); two on one zenoh listen endpoint cannot both bind it."""
     seen: list[tuple[tuple[str, str, str, str], int, str]] = []

@@ -158,8 +158,13 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
         raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {drones}")
     if duration_s <= 0:
         raise ConfigError(f"--duration: must be > 0, got {duration_s}")
-    if not 0.005 <= period_s <= 1.0:
-        raise ConfigError(f"--period-s: expected a number in [0.005, 1.0], found {period_s}")
+    from swarm_service import config
+
+    # the agents' own bounds, named by the demo's flags (the config file is written after)
+    period_s = config.check_value("timing.period_s", period_s, "--period-s")
+    learner = config.check_value("learner.kind", learner, "--learner")
+    if inject_delay_ms is not None:
+        config.check_value("learner.inject_delay_ms", inject_delay_ms, "--inject-learner-delay-ms")
     rng = random.Random(seed)
     if run_dir is None:
         run_dir = Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
@@ -170,8 +175,6 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
     base, zports = pick_ports(drones, drones, rng)
     cfg_path = run_dir / "swarm.toml"
     cfg_path.write_text(demo_config(drones, base, zports, run_dir / "state", learner, period_s))
-    from swarm_service import config
-
     cfg = config.load(cfg_path)  # the same parser as the agents: fail here, not in N children
     ids = [a.id for a in cfg.agents]
     extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
