@@ -46,11 +46,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from swarm_service.bus.codec import GainEvent
 from swarm_service.control.guard import GuardLimits, RejectReason, check_candidate
 from swarm_service.control.hdp import Candidate
 from swarm_service.control.linalg import Array
 
 Clock = Callable[[], float]
+
+__all__ = ["GainEvent", "Learner", "LearnerWorker"]
 
 
 class Learner(Protocol):
@@ -75,21 +78,6 @@ class StepResult:
     @property
     def elapsed_s(self) -> float:
         return self.finished_s - self.submitted_s
-
-
-@dataclass(frozen=True)
-class GainEvent:
-    """One accepted or rejected update (published on Zenoh and written to the run log)."""
-
-    t_s: float
-    accepted: bool
-    reason: str
-    old_K: list[float]
-    new_K: list[float]
-    theta: list[float]
-    diag_P: list[float]
-    elapsed_ms: float
-    samples: int
 
 
 @dataclass
@@ -371,10 +359,12 @@ class LearnerWorker:
                 cn.critic_rejections = 0
                 cn.p_diverged_in_row = 0
             events.append(GainEvent(
-                t_s=now_s, accepted=reason is None, reason=reason or "accepted",
-                old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
-                theta=[float(v) for v in c.theta], diag_P=[float(v) for v in np.diag(c.P)],
-                elapsed_ms=r.elapsed_s * 1e3, samples=c.samples))
+                accepted=reason is None, reason=reason or "accepted",
+                k_old=tuple(float(v) for v in old.ravel()),
+                k_new=tuple(float(v) for v in c.K.ravel()),
+                theta=tuple(float(v) for v in c.theta),
+                p_diag=tuple(float(v) for v in np.diag(c.P)),
+                compute_time_s=r.elapsed_s, t_s=now_s, samples=c.samples))
         return events
 
     def _p_diverged(self, P: Array) -> bool:

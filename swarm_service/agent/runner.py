@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_service.agent import learners
 from swarm_service.agent.controller import (
     Exploration,
     FollowerController,
@@ -47,10 +48,7 @@ from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_
 from swarm_service.control.estimator import VerticalKalman
 from swarm_service.control.guard import GuardLimits
 from swarm_service.control.hdp import (
-    HdpPaperLearner,
     LstdQLearner,
-    QPIConfig,
-    lyapunov_value,
 )
 from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.linalg import Array
@@ -61,7 +59,6 @@ from swarm_service.control.plant_change import (
     PlantChangeMonitor,
     PlantIdentified,
 )
-from swarm_service.control.qr_solver import QRBatchLearner
 from swarm_service.control.riccati import dare
 from swarm_service.errors import SwarmError
 from swarm_service.mavlink.errors import SetpointError
@@ -120,7 +117,8 @@ def model_with_input_gain(pr: Problem, beta: float) -> Problem:
 def build_plant_monitor(cfg: SwarmConfig, pr: Problem,
                         est: VerticalKalman | None) -> PlantChangeMonitor | None:
     lc = cfg.learner
-    if est is None or not est.has_disturbance or lc.kind != "rls" or lc.plant_change_mps2 <= 0:
+    if (est is None or not est.has_disturbance or not learners.LEARNERS[lc.kind].watches_plant
+            or lc.plant_change_mps2 <= 0):
         return None
     Ad, Bd = zoh(pr.A, pr.B, pr.Ts)
     return PlantChangeMonitor(pr.Ts, float(Ad[0, 2]), float(Bd[0, 0]), PlantChangeConfig(
@@ -140,18 +138,7 @@ def initial_gain(pr: Problem, cfg: SwarmConfig | None = None) -> Array:
 
 
 def make_learner(cfg: SwarmConfig, pr: Problem, K0: Array) -> Learner | None:
-    lc = cfg.learner
-    Ad, Bd = pr.discrete
-    if lc.kind == "rls":
-        return LstdQLearner(pr.Qd, pr.Rd, K0, QPIConfig(
-            mu=lc.mu, warmup=lc.warmup_samples, min_samples_per_policy=lc.min_samples_per_policy,
-            linear_features=lc.linear_features, n_exo=1 if lc.exogenous else 0))
-    if lc.kind == "rls-paper":
-        P0 = lyapunov_value(Ad, Bd, pr.Qd, pr.Rd, K0)
-        return HdpPaperLearner(Ad, Bd, pr.Qd, pr.Rd, K0, P0, mu=lc.mu)
-    if lc.kind == "qr-solver":
-        return QRBatchLearner(pr.Qd, pr.Rd, K0, max(32, round(lc.qr_batch_s / pr.Ts)))
-    return None
+    return learners.make_learner(cfg.learner, pr, K0)
 
 
 def signing_config(cfg: SwarmConfig, me: AgentConfig, state_dir: Path) -> Any:
@@ -282,46 +269,10 @@ class Agent:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
 
-    def _bus_config(self) -> Any:
-        """The agent's :class:`~swarm_service.bus.BusConfig` from ``[zenoh]`` (and its own
-        ``zenoh_listen`` / ``zenoh_connect``): mode, endpoints, lease, user/password, TLS or
-        mTLS, and the per-agent ACL.  ``{id}`` in a path is this agent's id."""
-        from swarm_service.bus import (
-            BusConfig,
-            Mode,
-            TlsConfig,
-            UserPasswordAuth,
-            agent_acl,
-            parse_endpoints,
-        )
-
-        z, me = self.cfg.zenoh, self.me
-        listen = me.zenoh_listen or z.listen
-        connect = me.zenoh_connect or z.connect
-        auth = None
-        pw = z.path(z.user_password_file, me.id)
-        if pw is not None:
-            dictionary = z.path(z.user_password_dictionary, me.id)
-            auth = UserPasswordAuth(me.id, Path(pw), Path(dictionary) if dictionary else None)
-        tls = None
-        ca = z.path(z.tls_root_ca, me.id)
-        if ca is not None:
-            cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
-            tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
-                            mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
-        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators,
-                         usernames=auth is not None, cert_common_names=z.tls_mtls)
-               if z.acl else None)
-        return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
-                         listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                         multicast_scouting=z.multicast_scouting,
-                         gossip_scouting=z.gossip_scouting, lease_s=z.lease_s,
-                         reconnect_max_s=z.reconnect_max_s, auth=auth, tls=tls,
-                         access_control=acl)
-
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""
         from swarm_service.bus import AgentBus
+        from swarm_service.bus.settings import bus_config_for
         from swarm_service.mavlink.link import VehicleLink
         from swarm_service.mavlink.setpoints import AccelLimits
 
@@ -332,7 +283,7 @@ class Agent:
                        offset_m=me.offset_m, K_star=self.K_star.ravel().tolist())
         members = [a.id for a in cfg.agents]
         signing = signing_config(cfg, me, self.state_dir)  # a bad key file: error before flying
-        with AgentBus(self._bus_config(), swarm=cfg.name, agent_id=me.id,
+        with AgentBus(bus_config_for(cfg, me.id), swarm=cfg.name, agent_id=me.id,
                       state_sources=state_sources(cfg, me.id),
                       members=members) as bus:
             self.progress(f"{me.id}: zenoh session open, liveliness token declared")
@@ -725,7 +676,6 @@ class Agent:
         return out, hops, ages
 
     def _tick(self, info: TickInfo) -> None:
-        from swarm_service.bus import GainEvent as BusGainEvent
         from swarm_service.bus import Role, State
 
         link, bus, cfg, me = self._link, self._bus, self.cfg, self.me
@@ -873,7 +823,7 @@ class Agent:
                     self.progress(f"{me.id}: {notice.message}")
                 for ev in events:
                     if ev.accepted:
-                        self.follower.set_gain(np.array(ev.new_K))
+                        self.follower.set_gain(np.array(ev.k_new))
                 snap = self.worker.counters
                 if snap.critic_restarts > self._critic_restarts_seen:
                     self._critic_restarts_seen = snap.critic_restarts
@@ -924,11 +874,9 @@ class Agent:
             self.gain_events["accepted" if ev.accepted else "rejected"] += 1
             if ev.accepted:
                 self.last_update_t = now
-            self.log.write("gain", **ev.__dict__)
+            self.log.write("gain", **ev.run_log_fields())
             try:
-                bus.publish_gain_event(BusGainEvent(ev.accepted, ev.reason, tuple(ev.old_K),
-                                                    tuple(ev.new_K), tuple(ev.theta),
-                                                    tuple(ev.diag_P), ev.elapsed_ms / 1e3))
+                bus.publish_gain_event(ev)
             except SwarmError as e:
                 self.health.events.append(f"gain event not published: {e}")
         k = self._tick_count

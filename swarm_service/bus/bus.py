@@ -64,6 +64,8 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, cast
 
 from swarm_service.bus.codec import (
+    BY_CHANNEL,
+    MESSAGES,
     Body,
     Command,
     GainEvent,
@@ -116,14 +118,10 @@ class DropReason(StrEnum):
     """A bug in a receive handler; counted so that it shows, never raised on zenoh's thread."""
 
 
-_CHANNEL_KIND = {
-    Channel.STATE.value: Kind.STATE,
-    Channel.TELEMETRY.value: Kind.TELEMETRY,
-    Channel.GAIN.value: Kind.GAIN,
-    Channel.CMD.value: Kind.COMMAND,
-}
-_KIND_NAME = {Kind.STATE: "state", Kind.TELEMETRY: "telemetry", Kind.GAIN: "gain",
-              Kind.COMMAND: "cmd"}  # fmt: skip
+_CHANNEL_KIND = {channel: m.kind for channel, m in BY_CHANNEL.items()}
+_KIND_NAME = {m.kind: m.channel.value for m in MESSAGES}
+"""Counter names: a kind is counted under its channel (``state``, ``telemetry``, ``gain``,
+``cmd``)."""
 
 
 @dataclass(frozen=True)

@@ -32,13 +32,13 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 from types import MappingProxyType
 from typing import Generic, TypeAlias, TypeVar, cast
 
-from swarm_service.bus.keys import MAX_NAME_LEN, InvalidNameError, validate_name
+from swarm_service.bus.keys import MAX_NAME_LEN, Channel, InvalidNameError, validate_name
 from swarm_service.errors import SwarmError
 
 MAGIC = b"SWZB"
@@ -138,7 +138,8 @@ class Telemetry:
 
 @dataclass(frozen=True)
 class GainEvent:
-    """An accepted or rejected gain update of an agent's learner."""
+    """An accepted or rejected gain update of an agent's learner: what the learner worker
+    reports, the agent writes to its run log (:meth:`run_log_fields`) and publishes here."""
 
     accepted: bool
     reason: str
@@ -153,6 +154,11 @@ class GainEvent:
     """Diagonal of the critic's P (may be empty)."""
     compute_time_s: float | None = None
     """Learner wall time spent on the candidate [s], if measured."""
+    t_s: float | None = None
+    """When the agent decided [s, its loop clock].  Not on the wire (receivers have
+    ``sent_at_s``); decoded events hold ``None``."""
+    samples: int | None = None
+    """Samples the learner had seen when it proposed the candidate.  Not on the wire."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k_old", tuple(float(x) for x in self.k_old))
@@ -160,6 +166,17 @@ class GainEvent:
             object.__setattr__(self, "k_new", tuple(float(x) for x in self.k_new))
         object.__setattr__(self, "theta", tuple(float(x) for x in self.theta))
         object.__setattr__(self, "p_diag", tuple(float(x) for x in self.p_diag))
+
+    def run_log_fields(self) -> dict[str, object]:
+        """The run log's ``gain`` record, under the names and units run logs have always
+        used (``old_K``, ``new_K``, ``diag_P``, ``elapsed_ms``), so that ``swarm report`` reads
+        old and new run folders alike."""
+        return {"t_s": self.t_s, "accepted": self.accepted, "reason": self.reason,
+                "old_K": list(self.k_old),
+                "new_K": [] if self.k_new is None else list(self.k_new),
+                "theta": list(self.theta), "diag_P": list(self.p_diag),
+                "elapsed_ms": None if self.compute_time_s is None
+                else self.compute_time_s * 1e3, "samples": self.samples}
 
 
 class CommandName(StrEnum):
@@ -182,12 +199,20 @@ class Command:
 Body: TypeAlias = State | Telemetry | GainEvent | Command
 B = TypeVar("B", bound=Body, covariant=True)
 
-_KIND_OF: dict[type, Kind] = {
-    State: Kind.STATE,
-    Telemetry: Kind.TELEMETRY,
-    GainEvent: Kind.GAIN,
-    Command: Kind.COMMAND,
-}
+
+@dataclass(frozen=True)
+class MessageType:
+    """One row of :data:`MESSAGES`: a wire kind, the key channel that carries it, its typed
+    body and the body's codec.  Adding a message type is a body dataclass, its two codec
+    functions, a :class:`Kind` code, a :class:`~swarm_service.bus.keys.Channel` and one row."""
+
+    kind: Kind
+    channel: Channel
+    body: type
+    encode: Callable[[Body], bytes]
+    """Body -> body bytes; raises :class:`PayloadError`."""
+    decode: Callable[[bytes], Body]
+    """Body bytes -> body; raises :class:`PayloadError` only."""
 
 
 @dataclass(frozen=True)
@@ -207,7 +232,7 @@ class Message(Generic[B]):
 
 def kind_of(body: Body) -> Kind:
     """The :class:`Kind` that carries ``body``."""
-    return _KIND_OF[type(body)]
+    return _BY_BODY[type(body)].kind
 
 
 def encode(body: Body, *, sender: str, seq: int, sent_at_s: float) -> bytes:
@@ -219,15 +244,9 @@ def encode(body: Body, *, sender: str, seq: int, sent_at_s: float) -> bytes:
         raise PayloadError(PayloadReason.MALFORMED, f"seq must be an int in [0, 2^64), got {seq!r}")
     if not math.isfinite(sent_at_s):
         raise PayloadError(PayloadReason.NON_FINITE, f"sent_at_s is {sent_at_s!r}")
-    kind = kind_of(body)
-    if isinstance(body, State):
-        payload_body = _encode_state(body)
-    elif isinstance(body, Telemetry):
-        payload_body = _encode_json(dict(body.fields))
-    elif isinstance(body, GainEvent):
-        payload_body = _encode_json(_gain_to_json(body))
-    else:
-        payload_body = _encode_json({"command": body.name.value, "args": dict(body.args)})
+    row = _BY_BODY[type(body)]
+    kind = row.kind
+    payload_body = row.encode(body)
     name = sender.encode("ascii")
     header = _HEADER.pack(
         MAGIC, SCHEMA_VERSION, kind, len(name), 0, seq, float(sent_at_s), len(payload_body)
@@ -235,7 +254,8 @@ def encode(body: Body, *, sender: str, seq: int, sent_at_s: float) -> bytes:
     return header + name + payload_body
 
 
-def _encode_state(s: State) -> bytes:
+def _encode_state(s: Body) -> bytes:
+    assert isinstance(s, State)
     q = len(s.zeta)
     if q == 0:
         raise PayloadError(PayloadReason.MALFORMED, "zeta is empty")
@@ -276,6 +296,7 @@ def _no_default(obj: object) -> object:
 
 
 def _gain_to_json(g: GainEvent) -> dict[str, object]:
+    """The wire form (t_s and samples stay local)."""
     for name, vec in (
         ("k_old", g.k_old),
         ("k_new", g.k_new),
@@ -368,20 +389,11 @@ def _decode(data: bytes | bytearray | memoryview, expect: Kind | None) -> Messag
         raise PayloadError(PayloadReason.MALFORMED, f"bad sender id: {e}") from None
     if not math.isfinite(sent_at_s):
         raise PayloadError(PayloadReason.NON_FINITE, f"sent_at_s is {sent_at_s!r}")
-    body_bytes = buf[HEADER_SIZE + sender_len :]
-    body: Body
-    if kind is Kind.STATE:
-        body = _decode_state(body_bytes)
-    elif kind is Kind.TELEMETRY:
-        body = Telemetry(_decode_json(body_bytes))
-    elif kind is Kind.GAIN:
-        body = _gain_from_json(_decode_json(body_bytes))
-    else:
-        body = _command_from_json(_decode_json(body_bytes))
+    body = BY_KIND[kind].decode(buf[HEADER_SIZE + sender_len :])
     return Message(kind=kind, sender=sender, seq=seq, sent_at_s=sent_at_s, body=body)
 
 
-def _decode_state(b: bytes) -> State:
+def _decode_state(b: bytes) -> Body:
     if len(b) < _STATE_FIXED.size:
         raise PayloadError(PayloadReason.MALFORMED, f"state body is {len(b)} bytes")
     role_code, q, hops, _, _ = _STATE_FIXED.unpack_from(b)
@@ -531,12 +543,46 @@ def _command_from_json(obj: dict[str, JsonValue]) -> Command:
     return Command(name=cmd, args=args)
 
 
+def _encode_telemetry(t: Body) -> bytes:
+    assert isinstance(t, Telemetry)
+    return _encode_json(dict(t.fields))
+
+
+def _encode_gain(g: Body) -> bytes:
+    assert isinstance(g, GainEvent)
+    return _encode_json(_gain_to_json(g))
+
+
+def _encode_command(c: Body) -> bytes:
+    assert isinstance(c, Command)
+    return _encode_json({"command": c.name.value, "args": dict(c.args)})
+
+
+MESSAGES: tuple[MessageType, ...] = (
+    MessageType(Kind.STATE, Channel.STATE, State, _encode_state, _decode_state),
+    MessageType(Kind.TELEMETRY, Channel.TELEMETRY, Telemetry, _encode_telemetry,
+                lambda b: Telemetry(_decode_json(b))),
+    MessageType(Kind.GAIN, Channel.GAIN, GainEvent, _encode_gain,
+                lambda b: _gain_from_json(_decode_json(b))),
+    MessageType(Kind.COMMAND, Channel.CMD, Command, _encode_command,
+                lambda b: _command_from_json(_decode_json(b))),
+)
+"""Every message type of the bus: kind, channel, body and codec on one row."""
+BY_KIND: Mapping[Kind, MessageType] = MappingProxyType({m.kind: m for m in MESSAGES})
+BY_CHANNEL: Mapping[str, MessageType] = MappingProxyType(
+    {m.channel.value: m for m in MESSAGES})
+_BY_BODY: Mapping[type, MessageType] = MappingProxyType({m.body: m for m in MESSAGES})
+
+
 __all__ = [
+    "BY_CHANNEL",
+    "BY_KIND",
     "HEADER_SIZE",
     "MAGIC",
     "MAX_BODY_BYTES",
     "MAX_PAYLOAD_BYTES",
     "MAX_Q",
+    "MESSAGES",
     "SCHEMA_VERSION",
     "Body",
     "Command",
@@ -544,6 +590,7 @@ __all__ = [
     "GainEvent",
     "Kind",
     "Message",
+    "MessageType",
     "PayloadError",
     "PayloadReason",
     "Role",

@@ -8,21 +8,12 @@ Three outputs of the same figures:
 - ``--prometheus HOST:PORT``: the figures as Prometheus metrics (see
   :mod:`swarm_service.ops.metrics`).
 
-The parts are pure and tested on their own: :func:`parse_telemetry` (validate one telemetry
-object field by field), :class:`AgentRow` / :class:`SwarmModel` (the row model, restart
-detection and restart-proof totals), :func:`render_table` (fixed-width text) and
-:func:`telemetry_line` / :func:`gain_line` (JSON lines).  :func:`run` is the thin shell around
-a :class:`~swarm_service.bus.SwarmWatcher`.
-
-Restart-proof totals.  An agent's counters (deadline misses, gain updates) start at 0 in every
-process.  The monitor keeps, per agent, an offset that absorbs each restart, so its totals
-(and the Prometheus counters) never go down.  A sample is taken to come from a new process
-when its ``ticks`` went down, when any cumulative counter went down, or when the process's
-estimated loop start ``t_rx - (ticks + skipped) / tick_rate_hz`` moved by more than
-:data:`RESTART_SHIFT_S` (plus 1 % of the gap since the previous sample).  The last rule catches
-a restart hidden behind a liveliness leave/rejoin, where the new process may already have
-counted past the old totals.  A liveliness rejoin alone is *not* taken as a restart: a link
-that flaps (lease expiry on a loaded network) would otherwise count the same misses twice.
+The parts are pure and tested on their own: :func:`~swarm_service.bus.telemetry.parse_telemetry`
+(validate one telemetry object field by field, against the one telemetry schema),
+:class:`~swarm_service.ops.fleet.AgentRow` / :class:`~swarm_service.ops.fleet.SwarmModel` (the
+row model, restart detection and restart-proof totals, shared with the metrics),
+:func:`render_table` (fixed-width text) and :func:`telemetry_line` / :func:`gain_line` (JSON
+lines).  :func:`run` is the thin shell around a :class:`~swarm_service.bus.SwarmWatcher`.
 """
 
 from __future__ import annotations
@@ -31,19 +22,23 @@ import argparse
 import json
 import math
 import os
-import re
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from types import FrameType
 from typing import IO, TYPE_CHECKING, Any
 
+from swarm_service.bus.telemetry import is_number as _is_number
 from swarm_service.errors import ConfigError, SwarmError
+from swarm_service.ops.fleet import (
+    TOTALS,
+    AgentRow,
+    SwarmModel,
+)
 
 if TYPE_CHECKING:
     from swarm_service.bus import BusConfig, Message, SwarmWatcher
@@ -51,287 +46,9 @@ if TYPE_CHECKING:
 
 Clock = Callable[[], float]
 
-RESTART_SHIFT_S = 3.0
-"""Shift of an agent's estimated loop start beyond which a sample is from a new process [s]."""
 ONCE_WAIT_S = 5.0
 """``--once`` without ``--duration-s``: how long to wait for every member's first sample [s]."""
-MAX_REASONS = 32
-"""Bound on distinct rejection reasons tracked per agent (labels of a Prometheus counter)."""
-_REASON_RE = re.compile(r"[A-Za-z0-9_.-]{1,32}")
 _MAX_TEXT = 16
-
-# ------------------------------------------------------------------ telemetry validation
-
-_NUMBER = "number"
-_COUNT = "count"
-_BOOL = "bool"
-_TEXT = "text"
-
-# Field -> kind.  Mirrors swarm_service.agent.runner.Agent.telemetry().
-TELEMETRY_FIELDS: Mapping[str, str] = {
-    "role": _TEXT,
-    "mode": _TEXT,
-    "armed": _BOOL,
-    "altitude_m": _NUMBER,
-    "formation_error_m": _NUMBER,
-    "formation_error_raw_leader_m": _NUMBER,
-    "ticks": _COUNT,
-    "overruns": _COUNT,
-    "skipped": _COUNT,
-    "tick_p50_ms": _NUMBER,
-    "tick_p99_ms": _NUMBER,
-    "tick_rate_hz": _NUMBER,
-    "deadline_misses": _COUNT,
-    "gain_updates_accepted": _COUNT,
-    "gain_updates_rejected": _COUNT,
-    "rejected_by_reason": "reasons",
-    "learner_frozen": _BOOL,
-    "learner_dropped_samples": _COUNT,
-    "last_update_age_s": _NUMBER,
-    "neighbour_age_s": "ages",
-    "heartbeat_age_s": _NUMBER,
-    "position_age_s": _NUMBER,
-    "healthy": _BOOL,
-    "learner": _TEXT,
-    "bus_dropped": _COUNT,
-    "zenoh_alive": "names",
-    "K": "vector",
-    "gain_rel_err": _NUMBER,
-    "failsafe": _TEXT,
-    "learner_frozen_reason": _TEXT,
-    "learner_error": _TEXT,
-    "gain_save_errors": _COUNT,
-    "log_write_errors": _COUNT,
-}
-OPTIONAL_FIELDS = frozenset({"K", "gain_rel_err", "failsafe", "learner_frozen_reason",
-                             "learner_error", "gain_save_errors", "log_write_errors",
-                             "formation_error_raw_leader_m"})
-"""Fields only followers publish (the leader has no learned gain), or that older agents do
-not publish yet."""
-
-
-def _is_number(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _check_field(kind: str, v: object) -> Any:
-    """The clean value of one field, or ``None`` if it has the wrong type or range."""
-    if kind == _NUMBER:
-        return float(v) if _is_number(v) else None  # type: ignore[arg-type]
-    if kind == _COUNT:
-        ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
-        return v if ok else None
-    if kind == _BOOL:
-        return v if isinstance(v, bool) else None
-    if kind == _TEXT:
-        return v if isinstance(v, str) else None
-    if kind == "reasons":
-        if not isinstance(v, Mapping) or len(v) > MAX_REASONS:
-            return None
-        out: dict[str, int] = {}
-        for r, n in v.items():
-            if not (isinstance(r, str) and _REASON_RE.fullmatch(r)):
-                return None
-            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 0):
-                return None
-            out[r] = n
-        return out
-    if kind == "ages":
-        if not isinstance(v, Mapping) or not all(isinstance(k, str) and _is_number(a)
-                                                 for k, a in v.items()):
-            return None
-        return {k: float(a) for k, a in v.items()}
-    if kind == "names":
-        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-            return None
-        return list(v)
-    if kind == "vector":
-        if not isinstance(v, list) or not all(_is_number(x) for x in v):
-            return None
-        return [float(x) for x in v]
-    raise AssertionError(kind)
-
-
-def parse_telemetry(fields: Mapping[str, object]) -> tuple[dict[str, Any], list[str]]:
-    """Validate one telemetry object field by field.
-
-    Returns the clean values of the known fields that are present and well typed, and the
-    names of the fields that are missing (required ones only) or badly typed, sorted.  Unknown
-    fields are ignored here (``--json`` still passes them through).
-    """
-    clean: dict[str, Any] = {}
-    bad: list[str] = []
-    for name, kind in TELEMETRY_FIELDS.items():
-        if name not in fields:
-            if name not in OPTIONAL_FIELDS:
-                bad.append(name)
-            continue
-        value = _check_field(kind, fields[name])
-        if value is None:
-            bad.append(name)
-        else:
-            clean[name] = value
-    return clean, sorted(bad)
-
-
-# ------------------------------------------------------------------ row model
-
-
-@dataclass
-class MonotonicTotal:
-    """A restart-proof total of a counter that restarts from 0 with its process."""
-
-    offset: int = 0
-    last_raw: int = 0
-
-    @property
-    def value(self) -> int:
-        return self.offset + self.last_raw
-
-    def update(self, raw: int) -> int:
-        """Take the agent's current count; a lower count than before means it restarted."""
-        if raw < self.last_raw:
-            self.offset += self.last_raw
-        self.last_raw = raw
-        return self.value
-
-    def restart(self) -> None:
-        """The agent restarted: its count begins again at 0."""
-        self.offset += self.last_raw
-        self.last_raw = 0
-
-
-_TOTALS = ("deadline_misses", "gain_updates_accepted", "gain_updates_rejected")
-
-
-@dataclass
-class AgentRow:
-    """Everything the monitor knows about one agent."""
-
-    agent: str
-    values: dict[str, Any] = field(default_factory=dict)
-    """The latest well-typed value of every known telemetry field (kept across bad samples)."""
-    received_at_s: float | None = None
-    """Receive time of the latest telemetry sample on the monitor's monotonic clock [s]."""
-    alive: bool = False
-    """Zenoh liveliness token present."""
-    samples: int = 0
-    bad_samples: int = 0
-    """Telemetry samples with at least one missing or badly typed field (those were skipped)."""
-    restarts: int = 0
-    """New agent processes detected (see the module docstring)."""
-    joins: int = 0
-    leaves: int = 0
-    totals: dict[str, MonotonicTotal] = field(
-        default_factory=lambda: {k: MonotonicTotal() for k in _TOTALS})
-    rejected_totals: dict[str, MonotonicTotal] = field(default_factory=dict)
-    start_estimate_s: float | None = None
-    """``t_rx - (ticks + skipped) / tick_rate_hz`` of the latest sample [s, monitor clock]."""
-
-    def total(self, name: str) -> int:
-        """Restart-proof total of ``deadline_misses``, ``gain_updates_accepted`` or
-        ``gain_updates_rejected``."""
-        return self.totals[name].value
-
-    def rejected_by_reason(self) -> dict[str, int]:
-        """Restart-proof rejected gain updates by reason."""
-        return {r: t.value for r, t in sorted(self.rejected_totals.items())}
-
-    def neighbour_age_max_s(self) -> float | None:
-        ages = self.values.get("neighbour_age_s")
-        return max(ages.values()) if ages else None
-
-    def _looks_restarted(self, clean: Mapping[str, Any], now: float) -> tuple[bool, float | None]:
-        start = None
-        ticks, skipped, rate = clean.get("ticks"), clean.get("skipped"), clean.get("tick_rate_hz")
-        if ticks is not None and skipped is not None and rate is not None and rate > 0:
-            start = now - (ticks + skipped) / rate
-        if self.samples == 0 or self.received_at_s is None:
-            return False, start
-        old = self.values
-        if ticks is not None and "ticks" in old and ticks < old["ticks"]:
-            return True, start
-        for name in _TOTALS:
-            if name in clean and clean[name] < self.totals[name].last_raw:
-                return True, start
-        reasons = clean.get("rejected_by_reason")
-        if reasons is not None:
-            for r, t in self.rejected_totals.items():
-                if reasons.get(r, 0) < t.last_raw:
-                    return True, start
-        if start is not None and self.start_estimate_s is not None:
-            gap = now - self.received_at_s
-            if abs(start - self.start_estimate_s) > RESTART_SHIFT_S + 0.01 * gap:
-                return True, start
-        return False, start
-
-    def apply_telemetry(self, fields: Mapping[str, object], now: float) -> list[str]:
-        """Update from one telemetry object received at ``now`` (monotonic [s]).
-
-        Well-typed fields replace the old values; bad ones are skipped and returned (the
-        sample is then counted in :attr:`bad_samples`).  Never raises on any field content.
-        """
-        clean, bad = parse_telemetry(fields)
-        restarted, start = self._looks_restarted(clean, now)
-        if restarted:
-            self.restarts += 1
-            for t in (*self.totals.values(), *self.rejected_totals.values()):
-                t.restart()
-        for name in _TOTALS:
-            if name in clean:
-                self.totals[name].update(clean[name])
-        reasons = clean.get("rejected_by_reason")
-        if reasons is not None:
-            for r, n in reasons.items():
-                if r not in self.rejected_totals and len(self.rejected_totals) >= MAX_REASONS:
-                    continue  # bounded label set; the sum stays in gain_updates_rejected
-                self.rejected_totals.setdefault(r, MonotonicTotal()).update(n)
-        self.values.update(clean)
-        if start is not None:
-            self.start_estimate_s = start
-        self.received_at_s = now
-        self.samples += 1
-        if bad:
-            self.bad_samples += 1
-        return bad
-
-    def set_alive(self, alive: bool) -> None:
-        if alive and not self.alive:
-            self.joins += 1
-        elif not alive and self.alive:
-            self.leaves += 1
-        self.alive = alive
-
-
-class SwarmModel:
-    """One :class:`AgentRow` per configured member, in configuration order."""
-
-    def __init__(self, members: Iterable[str]) -> None:
-        self.rows: dict[str, AgentRow] = {m: AgentRow(m) for m in members}
-
-    def row(self, agent: str) -> AgentRow:
-        return self.rows[agent]
-
-    def apply_telemetry(self, agent: str, fields: Mapping[str, object], now: float) -> list[str]:
-        return self.rows[agent].apply_telemetry(fields, now)
-
-    def set_alive(self, agent: str, alive: bool) -> None:
-        if agent in self.rows:
-            self.rows[agent].set_alive(alive)
-
-    def sync_alive(self, alive: Iterable[str]) -> None:
-        """Take the watcher's current liveliness set."""
-        present = set(alive)
-        for name, row in self.rows.items():
-            row.set_alive(name in present)
-
-    def seen_all(self) -> bool:
-        return all(r.samples > 0 for r in self.rows.values())
-
-    @property
-    def bad_samples(self) -> int:
-        return sum(r.bad_samples for r in self.rows.values())
-
 
 # ------------------------------------------------------------------ table renderer
 
@@ -510,7 +227,7 @@ def telemetry_line(row: AgentRow, fields: Mapping[str, object], *, seq: int, sen
         "alive": row.alive,
         "bad_fields": list(bad_fields),
         "restarts": row.restarts,
-        "totals": {**{k: row.total(k) for k in _TOTALS},
+        "totals": {**{k: row.total(k) for k in TOTALS},
                    "rejected_by_reason": row.rejected_by_reason()},
         "fields": _json_safe(fields),
     }, allow_nan=False, separators=(",", ":"))
@@ -577,35 +294,13 @@ def resolve_connection(args: argparse.Namespace) -> tuple[str, tuple[str, ...], 
     """Swarm name, members and the operator's Zenoh session settings from the connection
     options (:func:`add_connection_args`) and the config file, if any."""
     from swarm_service import config
-    from swarm_service.bus import BusConfig, Mode, parse_endpoints, validate_name
+    from swarm_service.bus import validate_name
+    from swarm_service.bus.settings import OPERATOR, bus_config_for
 
-    lease_s: float | None = None
-    mode = Mode.PEER
-    connect: list[str] = []
-    password_file: str | None = getattr(args, "password_file", None)
-    tls = None
-    if args.config:
-        cfg = config.load(args.config)
-        z = cfg.zenoh
-        # The monitor is the zenoh user "operator"; a {id} path template gives its own file.
-        if password_file is None and z.user_password_file and "{id}" in z.user_password_file:
-            password_file = z.path(z.user_password_file, "operator")
-        if z.tls_root_ca:
-            from swarm_service.bus import TlsConfig
-
-            cert = z.path(z.tls_cert, "operator")
-            key = z.path(z.tls_key, "operator")
-            tls = TlsConfig(Path(z.tls_root_ca), Path(cert) if cert else None,
-                            Path(key) if key else None, mtls=z.tls_mtls,
-                            verify_name_on_connect=z.tls_verify_name)
+    cfg = config.load(args.config) if args.config else None
+    if cfg is not None:
         swarm = args.swarm or cfg.name
         members = _members(args.members) if args.members else tuple(a.id for a in cfg.agents)
-        for a in cfg.agents:  # every agent's listener, then the shared connect list
-            connect.extend(e for e in a.zenoh_listen if e not in connect)
-        connect.extend(e for e in cfg.zenoh.connect if e not in connect)
-        lease_s = cfg.zenoh.lease_s
-        if cfg.zenoh.mode == "client":
-            mode = Mode.CLIENT  # the swarm goes through routers; so do we
     else:
         if not args.swarm or not args.members:
             raise ConfigError("give --config FILE, or both --swarm NAME and --members a,b,c")
@@ -615,13 +310,8 @@ def resolve_connection(args: argparse.Namespace) -> tuple[str, tuple[str, ...], 
         validate_name("--swarm", swarm)
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    if args.connect:
-        connect = list(args.connect)  # explicit endpoints replace the config's
-    from swarm_service.bus import UserPasswordAuth
-
-    auth = UserPasswordAuth("operator", Path(password_file)) if password_file else None
-    bus = BusConfig(mode=mode, connect=tuple(parse_endpoints(connect)),
-                    multicast_scouting=False, lease_s=lease_s, auth=auth, tls=tls)
+    bus = bus_config_for(cfg, OPERATOR, password_file=getattr(args, "password_file", None),
+                         connect=args.connect)
     return swarm, members, bus
 
 

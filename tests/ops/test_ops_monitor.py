@@ -16,16 +16,14 @@ from hypothesis import strategies as st
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
+from swarm_service.bus.telemetry import parse_telemetry
 from swarm_service.errors import ConfigError
 from swarm_service.ops import monitor
+from swarm_service.ops.fleet import AgentRow, MonotonicTotal, SwarmModel
 from swarm_service.ops.metrics import SwarmMetrics, exported_names
 from swarm_service.ops.monitor import (
     COLUMNS,
-    AgentRow,
-    MonotonicTotal,
-    SwarmModel,
     parse_host_port,
-    parse_telemetry,
     render_table,
     resolve_options,
     telemetry_line,

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from swarm_service import config
-from swarm_service.agent.runner import Agent, AgentOptions
 from swarm_service.bus import Mode, agent_acl, parse_endpoint
 from swarm_service.bus.router import load_router_config, parse_alive_key, router_config_entries
+from swarm_service.bus.settings import OPERATOR, bus_config_for
 from swarm_service.errors import ConfigError
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
@@ -177,7 +177,7 @@ tls_verify_name = false
 lease_s = 1.0
 reconnect_max_s = 1.0"""
     cfg = config.parse(_toml(zenoh, 'zenoh_listen = ["tls/0.0.0.0:7447"]'))
-    bus = Agent(cfg, AgentOptions("f1", state_dir=tmp_path / "state"))._bus_config()
+    bus = bus_config_for(cfg, "f1")
     assert bus.mode is Mode.PEER and [str(e) for e in bus.listen] == ["tls/0.0.0.0:7447"]
     assert bus.auth.user == "f1"
     assert bus.auth.password_file == tmp_path / "f1.password"
@@ -209,10 +209,34 @@ reconnect_max_s = 1.0"""
 
 def test_agent_bus_config_in_client_mode_without_security_is_plain(tmp_path: Path) -> None:
     cfg = config.parse(_toml('mode = "client"\nconnect = ["tcp/10.77.0.1:7447"]'))
-    bus = Agent(cfg, AgentOptions("leader", state_dir=tmp_path))._bus_config()
+    bus = bus_config_for(cfg, "leader")
     assert bus.mode is Mode.CLIENT and [str(e) for e in bus.connect] == ["tcp/10.77.0.1:7447"]
     assert bus.auth is None and bus.tls is None and bus.access_control is None
     assert bus.effective_listen() == ()
+
+
+def test_the_operator_joins_as_operator_through_every_listener_with_the_swarms_tls(
+        tmp_path: Path) -> None:
+    """``swarm monitor`` / ``swarm land``: the same function, identity ``operator``."""
+    zenoh = f"""mode = "client"
+connect = ["tls/10.77.0.1:7447"]
+user_password_file = "{tmp_path}/{{id}}.password"
+tls_root_ca = "{tmp_path}/ca.pem"
+tls_cert = "{tmp_path}/{{id}}.pem"
+tls_key = "{tmp_path}/{{id}}.key"
+tls_mtls = true
+lease_s = 2.0"""
+    cfg = config.parse(_toml(zenoh, 'zenoh_listen = ["tls/10.77.0.2:7447"]'))
+    bus = bus_config_for(cfg, OPERATOR)
+    assert bus.mode is Mode.CLIENT and not bus.multicast_scouting and bus.lease_s == 2.0
+    assert [str(e) for e in bus.connect] == ["tls/10.77.0.2:7447", "tls/10.77.0.1:7447"]
+    assert bus.auth.user == "operator" and bus.auth.password_file == tmp_path / "operator.password"
+    assert bus.tls.certificate_path == tmp_path / "operator.pem" and bus.tls.mtls
+    assert bus.access_control is None
+    explicit = bus_config_for(cfg, OPERATOR, password_file=str(tmp_path / "pw"),
+                              connect=["tcp/127.0.0.1:7000"])
+    assert [str(e) for e in explicit.connect] == ["tcp/127.0.0.1:7000"]
+    assert explicit.auth.password_file == tmp_path / "pw"
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None,
