@@ -135,7 +135,22 @@ def build_parser() -> argparse.ArgumentParser:
         "or 64 hex digits, chmod 600) and sign everything sent; counts shown on stop",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="no start-up banner")
+    p.add_argument(
+        "--check-params",
+        action="store_true",
+        help="only check the --param values against --instances (exit 0, or 2 with one "
+        "error line) and start nothing: how a launcher checks them before it starts anyone",
+    )
     return p
+
+
+def check_params(specs: Sequence[tuple[int | None, str, float]], instances: int) -> str | None:
+    """Why parsed ``--param`` values cannot apply to ``instances`` vehicles, or None."""
+    for inst, name, _ in specs:
+        if inst is not None and inst >= instances:
+            return (f"--param {inst}:{name}: instance {inst} does not exist (the mock has "
+                    f"{instances} vehicles, 0-{instances - 1})")
+    return None
 
 
 def config_from_args(a: argparse.Namespace) -> ServerConfig:
@@ -169,6 +184,12 @@ def signing_summary(stats: list[dict[str, int]]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.check_params:
+        why = check_params(args.param, args.instances)
+        if why is not None:
+            sys.stderr.write(f"sitl-mock: error: {why}\n")
+            return EXIT_USAGE
+        return 0
     try:
         cfg = config_from_args(args)
         server = Server(cfg)

@@ -25,13 +25,15 @@ from pathlib import Path
 from typing import Any
 
 
-def _clean(o: Any) -> Any:
+def json_safe(o: Any) -> Any:
+    """``o`` as strict JSON can hold it: non-finite floats become ``None`` (null), tuples
+    lists, recursively.  Run-log records and ``summary.json`` are written through it."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
+        return {k: json_safe(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
+        return [json_safe(v) for v in o]
     return o
 
 
@@ -95,7 +97,7 @@ class RunLog:
                 self._torn = data[done - 1] != 0x0A  # '\n'
 
     def _encode(self, kind: str, fields: dict[str, Any]) -> bytes:
-        rec = {"t": time.time(), "agent": self.agent, "type": kind, **_clean(fields)}
+        rec = {"t": time.time(), "agent": self.agent, "type": kind, **json_safe(fields)}
         return (json.dumps(rec, separators=(",", ":"), allow_nan=False) + "\n").encode()
 
     def write(self, kind: str, **fields: Any) -> None:

@@ -42,6 +42,11 @@ from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, Learner, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
 from swarm_service.agent.plausibility import NeighbourFilter, PlausibilityLimits
+from swarm_service.agent.problem import (
+    build_problem,
+    model_with_input_gain,
+    nominal_lag_s,
+)
 from swarm_service.agent.readiness import notify_ready
 from swarm_service.agent.runlog import RunLog
 from swarm_service.config import AgentConfig, SwarmConfig, neighbours_at, state_sources
@@ -52,7 +57,7 @@ from swarm_service.control.hdp import (
 )
 from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.linalg import Array
-from swarm_service.control.models import Problem, altitude, altitude_lagged, zoh
+from swarm_service.control.models import Problem, zoh
 from swarm_service.control.plant_change import (
     ChangeDetected,
     PlantChangeConfig,
@@ -66,9 +71,6 @@ from swarm_service.mavlink.errors import SetpointError
 Progress = Callable[[str], None]
 
 
-INITIAL_LAG_S = 0.3
-"""The lag the nominal model starts from until the vehicle's own is identified [s]:
-ArduCopter's large-swing lag (~0.3 s; ~0.1 s for small signals, measured on real SITL)."""
 K0_DESIGN_LAG_S = 0.5
 """``K0`` is the LQR gain (Q/10, R·100) of a vehicle this slow: the slowest lag the agent is
 made for.  With the filter on :data:`INITIAL_LAG_S` or on the vehicle's own lag, it is
@@ -79,24 +81,6 @@ MAX_ERROR_M = 0.5
 (``FollowerController``) keeps the regulator in its linear range."""
 
 
-def nominal_lag_s(cfg: SwarmConfig) -> float:
-    """The lag the agent starts on: the configured override, else :data:`INITIAL_LAG_S`."""
-    tau = cfg.estimator.actuator_lag_s
-    return INITIAL_LAG_S if tau is None else tau
-
-
-def build_problem(cfg: SwarmConfig, tau_s: float | None = None) -> Problem:
-    """The follower's regulation problem from the config (``altitude`` conventions; with the
-    actuator-lag state of lag ``tau_s`` — default :func:`nominal_lag_s` — when > 0)."""
-    tau = nominal_lag_s(cfg) if tau_s is None else tau_s
-    q = cfg.Q_diag
-    if tau > 0:
-        pr = altitude_lagged(tau, Ts=cfg.timing.period_s)
-        return pr.with_(Q=np.diag([q[0], q[1], cfg.Q_accel, q[2], q[3]]), R=np.diag(cfg.R_diag))
-    pr = altitude(Ts=cfg.timing.period_s)
-    return pr.with_(Q=np.diag(q), R=np.diag(cfg.R_diag))
-
-
 def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
     if pr.A.shape[0] == 2:
         return None
@@ -104,14 +88,6 @@ def build_estimator(cfg: SwarmConfig, pr: Problem) -> VerticalKalman | None:
     es = cfg.estimator
     return VerticalKalman(Ad, Bd, es.sensor_noise_p_m, es.sensor_noise_v_mps,
                           q_v=es.process_noise_v, q_d=es.disturbance_noise, Ts=pr.Ts)
-
-
-def model_with_input_gain(pr: Problem, beta: float) -> Problem:
-    """The regulation problem for a vehicle whose climb rate answers the commanded
-    acceleration ``β`` times as much as nominal (``dV_z/dt = β a_z``)."""
-    A = pr.A.copy()
-    A[0, 2] = beta
-    return pr.with_(A=A)
 
 
 def build_plant_monitor(cfg: SwarmConfig, pr: Problem,

@@ -13,7 +13,6 @@ T1/T2 schedule):
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -359,13 +358,3 @@ def time_to_formation(t: Array, err: Array, threshold: float) -> float:
         return float("nan")
     idx = np.nonzero(bad)[0]
     return float(t[idx[-1] + 1]) if idx.size else float(t[0])
-
-
-def timed(fn: Callable[[], object], repeat: int) -> list[float]:
-    """Wall time of ``repeat`` calls [s each]."""
-    out = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return out

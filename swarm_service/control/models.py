@@ -102,12 +102,6 @@ def robot_axis() -> tuple[Array, Array]:
     return np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([[0.0], [1.0]])
 
 
-def robot_xy() -> tuple[Array, Array]:
-    """Eq. (38): both axes, states ``(P_x, V_x, P_y, V_y)``, inputs ``(u_x, u_y)``."""
-    A1, B1 = robot_axis()
-    return np.kron(np.eye(2), A1), np.kron(np.eye(2), B1)
-
-
 def augment(A: Array, B: Array, C: Array, G1: Array, G2: Array) -> tuple[Array, Array]:
     """Eq. (10): ``Ā = [[A, 0], [G2 C, G1]]``, ``B̄ = [B; 0]``."""
     n, m = B.shape

@@ -58,52 +58,6 @@ class IntegralData:
         return n_quad(self.n) + self.n * self.m + self.n * self.p
 
 
-class IntegralCollector:
-    """Accumulates :class:`IntegralData` from sampled ``(t, ξ, u, ψ)`` by the trapezoid rule.
-
-    Used by an agent that only has its tick samples; the offline experiment integrates
-    exactly inside its ODE solver instead.
-    """
-
-    def __init__(self, n: int, m: int, p: int, interval_s: float) -> None:
-        self.n, self.m, self.p, self.interval_s = n, m, p, interval_s
-        self._rows: list[tuple[Array, Array, Array, Array]] = []
-        self._start: tuple[float, Array] | None = None
-        self._prev: tuple[float, Array, Array, Array] | None = None
-        self._acc = (np.zeros(n * n), np.zeros(n * m), np.zeros(n * p))
-
-    def add(self, t: float, xi: Array, u: Array, psi: Array) -> None:
-        from swarm_service.control.linalg import quad_basis
-
-        xi, u, psi = (np.asarray(a, float).reshape(-1) for a in (xi, u, psi))
-        if self._prev is None:
-            self._start = (t, xi)
-        else:
-            t0, x0, u0, p0 = self._prev
-            h = 0.5 * (t - t0)
-            gxx, gxu, gxp = self._acc
-            gxx += h * (np.kron(x0, x0) + np.kron(xi, xi))
-            gxu += h * (np.kron(x0, u0) + np.kron(xi, u))
-            gxp += h * (np.kron(x0, p0) + np.kron(xi, psi))
-            assert self._start is not None
-            if t - self._start[0] >= self.interval_s - 1e-9:
-                d = quad_basis(xi) - quad_basis(self._start[1])
-                self._rows.append((d, gxx.copy(), gxu.copy(), gxp.copy()))
-                self._acc = (np.zeros_like(gxx), np.zeros_like(gxu), np.zeros_like(gxp))
-                self._start = (t, xi)
-        self._prev = (t, xi, u, psi)
-
-    @property
-    def rows(self) -> int:
-        return len(self._rows)
-
-    def data(self) -> IntegralData:
-        if not self._rows:
-            raise NotExcitingError("QR-solver: no complete data interval collected yet")
-        d, gxx, gxu, gxp = (np.array(c) for c in zip(*self._rows, strict=True))
-        return IntegralData(d, gxx, gxu, gxp, self.n, self.m, self.p)
-
-
 @dataclass(frozen=True, eq=False)
 class QRSolverResult:
     P: Array

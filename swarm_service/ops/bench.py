@@ -361,7 +361,7 @@ def bench_main(as_json: bool, quick: bool, smoke: bool, output: str | None,
     def progress(s: str) -> None:
         print(f"swarm bench: {s}", file=sys.stderr, flush=True)
 
-    from swarm_service.agent.runlog import _clean
+    from swarm_service.agent.runlog import json_safe
 
     if from_file:  # re-derive and print a saved document; measures nothing
         try:
@@ -371,7 +371,7 @@ def bench_main(as_json: bool, quick: bool, smoke: bool, output: str | None,
             raise BenchError(f"--from {from_file}: not a swarm bench document ({e})") from e
     else:
         raw = run(plan, progress)
-    doc = _clean(raw)  # NaN (nothing measured) -> null
+    doc = json_safe(raw)  # NaN (nothing measured) -> null
     text = json.dumps(doc)
     if output:
         Path(output).parent.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from swarm_service.agent.runlog import _clean, read_records
+from swarm_service.agent.runlog import json_safe, read_records
 from swarm_service.errors import ConfigError
 from swarm_service.ops.report import merge_events, one_time_base, render, summarise, write_plots
 from swarm_service.ops.supervisor import MOCK_SWARM_PARAMS, Supervisor, agent_argv, mock_argv
@@ -224,12 +224,12 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
         summary["plots"] = [str(p) for p in write_plots(run_dir)]
         summary["config"] = str(cfg_path)
         summary["events"] = str(run_dir / "events.jsonl")
-        (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=1))
+        (run_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
     finally:
         for s, h in old.items():
             signal.signal(s, h)
     if as_json:
-        print(json.dumps(_clean(summary)))
+        print(json.dumps(json_safe(summary)))
     else:
         print(render(summary))
         print(f"plots: {run_dir / 'plots'}")
@@ -271,20 +271,23 @@ def mock_signing_args(cfg: SwarmConfig) -> list[str]:
 
 
 def check_mock_params(specs: list[str], instances: int | None = None) -> list[str]:
-    """``--mock-param`` values checked here, with sitl-mock's own parser, so that a typo is a
-    clear error before anything starts (not a mock that dies under the supervisor)."""
-    import argparse
+    """``--mock-param`` values checked before anything starts, by sitl-mock itself
+    (``sitl-mock --check-params``, its own parser), so that a typo is a clear error now, not
+    a mock that dies under the supervisor."""
+    import subprocess
 
-    from sitl_mock.cli import parse_param
-
-    for spec in specs:
-        try:
-            inst, _, _ = parse_param(spec)
-        except argparse.ArgumentTypeError as e:
-            raise ConfigError(str(e).replace("--param", "--mock-param")) from None
-        if inst is not None and instances is not None and inst >= instances:
-            raise ConfigError(f"--mock-param {spec!r}: instance {inst} does not exist "
-                              f"(the mock has {instances} vehicles, 0-{instances - 1})")
+    if not specs:
+        return specs
+    argv = [*mock_argv(instances or 1, 5760)[:3], "--instances", str(instances or 10**6),
+            *(a for spec in specs for a in ("--param", spec)), "--check-params"]
+    try:
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as e:
+        raise ConfigError(f"--mock-param: cannot ask sitl-mock to check them ({e})") from None
+    if r.returncode != 0:
+        lines = r.stderr.strip().splitlines() or ["sitl-mock refused them"]
+        why = lines[-1].split("error: ", 1)[-1].removeprefix("argument --param: ")
+        raise ConfigError(why.replace("--param", "--mock-param"))
     return specs
 
 

@@ -82,33 +82,42 @@ def time_to_formation(t: np.ndarray, e: np.ndarray) -> float:
     return float(t[idx[-1] + 1]) if idx.size else float(t[0])
 
 
-def mock_true_gain(cfg_path: Path, mass_pct: float = 0.0) -> np.ndarray | None:
-    """Riccati gain of sitl_mock's true vertical model (default SIM_* parameters; with
-    ``mass_pct`` = SIM_MASS_PCT the vehicle whose mass changed: the mock's autopilot keeps
-    the nominal mass, so the commanded acceleration acts ``m0/m`` times, and drag is per
-    the true mass)."""
+def mock_vertical_model(period_s: float, mass_pct: float = 0.0) -> dict[str, Any] | None:
+    """The first-order lag that best fits sitl_mock's vertical response (its defaults; with
+    ``mass_pct``: SIM_MASS_PCT), asked of the mock itself through its command line
+    (``python -m sitl_mock.model --json``; see ``sitl_mock/model.py``), so that the service
+    never reads the mock's insides.  None when the mock is not installed or fails."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "sitl_mock.model", "--json", "--period-s", repr(period_s)]
+    if mass_pct:
+        argv += ["--param", f"SIM_MASS_PCT={mass_pct!r}"]
     try:
-        from sitl_mock.params import PARAM_BY_NAME
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=120, check=True)
+        model = json.loads(r.stdout)
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+    return model if isinstance(model, dict) else None
+
+
+def mock_true_gain(cfg_path: Path, mass_pct: float = 0.0) -> np.ndarray | None:
+    """Riccati gain of the vehicle sitl_mock really is (:func:`mock_vertical_model`: the
+    lag and input gain fitted to its response; with ``mass_pct`` = SIM_MASS_PCT the vehicle
+    whose mass changed), with the config's weights and period."""
+    try:
         from swarm_service import config
-        from swarm_service.agent.runner import build_problem
+        from swarm_service.agent.problem import build_problem, model_with_input_gain
         from swarm_service.control.riccati import dare
     except ImportError:
         return None
     cfg = config.load(cfg_path)
-    pr = build_problem(cfg)
-    A = pr.A.copy()
-    B = pr.B.copy()
-    scale = 1.0 / (1.0 + mass_pct / 100.0)  # m0 / m
-    A[0, 0] = -PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default \
-        * scale
-    if A.shape[0] == 3:
-        A[0, 2] = scale
-        tau = PARAM_BY_NAME["SIM_ACT_TAU"].default
-        A[2, 2] = -1.0 / tau
-        B[2, 0] = pr.b / tau
-    else:
-        B = B * scale
-    true = pr.with_(A=A, B=B)
+    model = mock_vertical_model(cfg.timing.period_s, mass_pct)
+    if model is None:
+        return None
+    pr = build_problem(cfg, float(model["tau_s"]))
+    beta = float(model["input_gain"])
+    true = model_with_input_gain(pr, beta) if pr.A.shape[0] == 3 else pr.with_(B=pr.B * beta)
     return np.asarray(dare(*true.discrete, true.Qd, true.Rd).K)
 
 
@@ -272,7 +281,7 @@ def write_plots(run_dir: Path) -> list[Path]:
 def _p_star(run_dir: Path) -> list[float] | None:
     try:
         from swarm_service import config
-        from swarm_service.agent.runner import build_problem
+        from swarm_service.agent.problem import build_problem
         from swarm_service.control.riccati import dare
 
         pr = build_problem(config.load(run_dir / "swarm.toml"))
@@ -325,8 +334,8 @@ def report_main(run_dir: str, as_json: bool) -> int:
     summary = summarise(d)
     merge_events(d)
     summary["plots"] = [str(p) for p in write_plots(d)]
-    from swarm_service.agent.runlog import _clean
+    from swarm_service.agent.runlog import json_safe
 
-    (d / "summary.json").write_text(json.dumps(_clean(summary), indent=1))
-    print(json.dumps(_clean(summary)) if as_json else render(summary))
+    (d / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
+    print(json.dumps(json_safe(summary)) if as_json else render(summary))
     return 0 if summary["formation_reached"] else 1

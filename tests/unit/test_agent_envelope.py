@@ -15,13 +15,8 @@ import pytest
 from swarm_service import config
 from swarm_service.agent.controller import Exploration, FollowerController, VerticalState
 from swarm_service.agent.envelope import CommandShaper, VerticalEnvelope
-from swarm_service.agent.runner import (
-    INITIAL_LAG_S,
-    MAX_ERROR_M,
-    build_estimator,
-    build_problem,
-    initial_gain,
-)
+from swarm_service.agent.problem import INITIAL_LAG_S, build_problem
+from swarm_service.agent.runner import MAX_ERROR_M, build_estimator, initial_gain
 from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.models import zoh
 from swarm_service.mavlink.limits import (
