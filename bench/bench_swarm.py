@@ -301,8 +301,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=20.0)
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window [s]")
     ap.add_argument("--settle", type=float, default=3.0, help="wait after take-off [s]")
-    ap.add_argument("--learner", default="rls", choices=("rls", "rls-paper", "qr-solver",
-                                                         "fixed"))
+    from swarm_service.agent.learners import KINDS
+
+    ap.add_argument("--learner", default=KINDS[0], choices=KINDS)
     ap.add_argument("--keep", metavar="DIR", help="keep the run folders under DIR")
     ap.add_argument("--json", action="store_true", help="print only the JSON document")
     ap.add_argument("--experiment", default="", metavar="OPTS",

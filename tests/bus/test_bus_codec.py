@@ -254,3 +254,23 @@ def test_mutated_valid_payloads_raise_only_payload_error(
     if isinstance(msg.body, State):
         assert all(math.isfinite(x) for x in msg.body.zeta)
         assert 1 <= len(msg.body.zeta) <= 16
+
+
+def test_every_kind_has_one_message_row_with_its_channel_and_codec() -> None:
+    from swarm_service.bus.codec import BY_CHANNEL, BY_KIND, MESSAGES
+
+    assert {m.kind for m in MESSAGES} == set(Kind) and len(MESSAGES) == len(Kind)
+    assert {m.channel.value for m in MESSAGES} == set(BY_CHANNEL)
+    for m in MESSAGES:
+        assert BY_KIND[m.kind] is m and BY_CHANNEL[m.channel.value] is m
+
+
+def test_one_gain_event_for_the_wire_and_the_run_log() -> None:
+    ev = GainEvent(True, "accepted", (1.0, 2.0), (1.5, 2.5), (3.0,), (4.0,), 0.002,
+                   t_s=12.5, samples=40)
+    back = decode(encode(ev, sender="f1", seq=1, sent_at_s=1.0)).body
+    assert isinstance(back, GainEvent) and back.k_new == ev.k_new and back.t_s is None
+    assert ev.run_log_fields() == {
+        "t_s": 12.5, "accepted": True, "reason": "accepted", "old_K": [1.0, 2.0],
+        "new_K": [1.5, 2.5], "theta": [3.0], "diag_P": [4.0], "elapsed_ms": 2.0,
+        "samples": 40}

@@ -108,3 +108,14 @@ def test_mid_stick_is_the_hover_throttle() -> None:
         assert pilot_desired_throttle(0.5, hover) == pytest.approx(hover, abs=1e-9)
     assert pilot_desired_throttle(0.0, 0.365) == 0.0
     assert pilot_desired_throttle(1.0, 0.365) == pytest.approx(1.0)
+
+
+def test_the_mocks_vertical_model_is_a_first_order_lag_of_about_a_tenth_of_a_second():
+    """``sitl_mock.model.vertical_model``: what ``swarm report`` takes as the true vehicle
+    (a chirp streamed at 20 Hz, fitted by the agent's own LagIdentifier)."""
+    from sitl_mock.model import vertical_model
+
+    m = vertical_model()
+    assert 0.05 <= m["tau_s"] <= 0.2, m
+    assert 0.8 <= m["input_gain"] <= 1.25 and abs(m["disturbance_mps2"]) < 0.05, m
+    assert m["residual_rms_mps"] < 0.01, m

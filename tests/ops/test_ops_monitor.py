@@ -462,3 +462,12 @@ def test_monitor_shows_a_learner_error_and_the_disk_errors_of_an_agent() -> None
     assert cells["f2"][titles.index("FAILSAFE")] == "NOMINAL"
     coloured = render_table(list(m.rows.values()), now=100.1, colour=True)
     assert "\x1b[31mLEARN_ERR" in coloured and "\x1b[33m      42" in coloured
+
+
+def test_metrics_and_monitor_share_the_row_model_without_importing_each_other() -> None:
+    import ast
+
+    for name, other in (("metrics", "monitor"), ("fleet", "monitor"), ("fleet", "metrics")):
+        tree = ast.parse((ROOT / "swarm_service" / "ops" / f"{name}.py").read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert f"swarm_service.ops.{other}" not in imported, (name, other)

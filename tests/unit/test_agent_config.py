@@ -215,3 +215,65 @@ def test_odd_listen_endpoints_never_crash_the_duplicate_check(tmp_path, listen):
         parse_text(tmp_path, text)
     except ConfigError as e:
         assert "agents[1].zenoh_listen:" in str(e)
+
+
+# ------------------------------------------------------------------ #15.4/5: one schema
+
+
+def test_every_default_and_bound_lives_on_the_dataclass_field():
+    """The parser reads every section field from its metadata: a missing table gives the
+    dataclass defaults, and a key's bounds in an error are the field's."""
+    import dataclasses
+
+    c = config.parse(config.tomllib.loads(BASE))
+    for section in ("timing", "failsafe", "learner", "estimator", "limits", "zenoh", "mavlink",
+                    "leader_profile"):
+        value = getattr(c, section)
+        assert value == type(value)(), section
+        for f in dataclasses.fields(value):
+            assert "kind" in f.metadata, (section, f.name)
+
+
+def test_the_learner_kinds_come_from_the_registry():
+    from swarm_service import cli
+    from swarm_service.agent.learners import KINDS, LEARNERS
+
+    assert tuple(LEARNERS) == KINDS and KINDS[0] == config.LearnerConfig().kind
+    with pytest.raises(ConfigError) as e:
+        config.parse(config.tomllib.loads(BASE + '[learner]\nkind = "nope"\n'))
+    assert str(e.value).startswith("learner.kind: expected one of " + ", ".join(map(repr, KINDS)))
+    sub = next(a for a in cli._build_parser()._actions if a.dest == "cmd")
+    for cmd in ("agent", "demo"):
+        learner = next(a for a in sub.choices[cmd]._actions if a.dest == "learner")
+        assert tuple(learner.choices) == KINDS
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    ([("timing.period_s", 2.0, "--period-s")],
+     "--period-s: expected a number in [0.005, 1.0], found 2.0"),
+    ([("timing.period_s", float("nan"), "--period-s")], "--period-s: expected a finite number"),
+    ([("learner.inject_delay_ms", -1.0, "--inject-learner-delay-ms")],
+     "--inject-learner-delay-ms: expected a number in [0.0, 60000.0], found -1.0"),
+    ([("learner.kind", "nope", "--learner")], "--learner: expected one of 'rls'"),
+    ([("timing.neighbour_stale_s", 0.01, "--stale")],
+     "--stale: must be at least timing.period_s (0.01 < 0.05)"),
+    ([("agent.mavlink", "tcp:127.0.0.1:5760", "--mavlink")],
+     "agents[1].mavlink: 'tcp:127.0.0.1:5760' is the MAVLink endpoint of 'leader' too"),
+])
+def test_overrides_go_through_the_files_checks_and_name_the_flag(overrides, message):
+    c = config.parse(config.tomllib.loads(BASE))
+    with pytest.raises(ConfigError) as e:
+        config.with_overrides(c, [config.Override(*o) for o in overrides], agent_id="f1")
+    assert message in str(e.value)
+
+
+def test_valid_overrides_are_applied_as_the_file_would_hold_them():
+    c = config.parse(config.tomllib.loads(BASE))
+    c2 = config.with_overrides(c, [
+        config.Override("timing.period_s", 0.1, "--period-s"),
+        config.Override("learner.kind", "fixed", "--learner"),
+        config.Override("agent.zenoh_listen", ["tcp/127.0.0.1:7001"], "--zenoh-listen"),
+    ], agent_id="f1")
+    assert c2.timing.period_s == 0.1 and c2.learner.kind == "fixed"
+    assert c2.agent("f1").zenoh_listen == ("tcp/127.0.0.1:7001",)
+    assert c2.agent("leader") == c.agent("leader")
