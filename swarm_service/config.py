@@ -12,7 +12,7 @@ import json
 import math
 import re
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import MISSING, Field, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar, cast, get_args
@@ -386,53 +386,92 @@ class _Section:
                               + (f" (also: {also})" if also else ""))
 
 
+@dataclass(frozen=True)
+class _Bounds:
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple[str, ...] = ()
+
+
+_Bad = Callable[[str], ConfigError]
+
+
 def _check(name: str, v: Any, kind: str, lo: float | None = None, hi: float | None = None,
            choices: tuple[str, ...] = (), lo_open: bool = False) -> Any:
+    """``v`` checked as a value of ``kind`` (a key of :data:`_KINDS`) for key ``name``."""
     def bad(expect: str) -> ConfigError:
         return ConfigError(f"{name}: expected {expect}, found {_show(v)}")
 
-    if kind == "str":
-        if not isinstance(v, str) or not v:
-            raise bad("a non-empty string")
-        if choices and v not in choices:
-            raise bad("one of " + ", ".join(repr(c) for c in choices))
-        return v
-    if kind == "name":
-        if not isinstance(v, str) or not _NAME_RE.match(v):
-            raise bad("a name of 1-32 letters, digits, '-' or '_'")
-        return v
-    if kind == "bool":
-        if not isinstance(v, bool):
-            raise bad("true or false")
-        return v
-    if kind in ("int", "float"):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or (
-                kind == "int" and not isinstance(v, int)):
-            raise bad("an integer" if kind == "int" else "a number")
-        if isinstance(v, float) and not math.isfinite(v):
-            raise bad("a finite number")
-        rng = ""
-        if lo is not None and (v < lo or (lo_open and v == lo)):
-            rng = "bad"
-        if hi is not None and v > hi:
-            rng = "bad"
-        if rng:
-            left = "(" if lo_open else "["
-            raise bad(f"a number in {left}{lo}, {hi if hi is not None else 'inf'}]")
-        return v if kind == "int" else float(v)
-    if kind == "str_list":
-        if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
-            raise bad("a list of strings")
-        return tuple(v)
-    if kind == "name_list":
-        return tuple(_check(name, s, "name") for s in _check(name, v, "str_list"))
-    if kind == "float_list":
-        if (not isinstance(v, list) or not v or not all(
-                isinstance(s, (int, float)) and not isinstance(s, bool) and _finite(s)
-                for s in v)):
-            raise bad("a non-empty list of finite numbers")
-        return tuple(float(s) for s in v)
-    raise AssertionError(kind)
+    return _KINDS[kind](name, v, bad, _Bounds(lo, hi, lo_open, choices))
+
+
+def _str(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if not isinstance(v, str) or not v:
+        raise bad("a non-empty string")
+    if b.choices and v not in b.choices:
+        raise bad("one of " + ", ".join(repr(c) for c in b.choices))
+    return v
+
+
+def _name(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if not isinstance(v, str) or not _NAME_RE.match(v):
+        raise bad("a name of 1-32 letters, digits, '-' or '_'")
+    return v
+
+
+def _bool(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if not isinstance(v, bool):
+        raise bad("true or false")
+    return v
+
+
+def _in_range(v: float, bad: _Bad, b: _Bounds) -> None:
+    below = b.lo is not None and (v < b.lo or (b.lo_open and v == b.lo))
+    if below or (b.hi is not None and v > b.hi):
+        left = "(" if b.lo_open else "["
+        raise bad(f"a number in {left}{b.lo}, {b.hi if b.hi is not None else 'inf'}]")
+
+
+def _int(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise bad("an integer")
+    _in_range(v, bad, b)
+    return v
+
+
+def _float(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise bad("a number")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise bad("a finite number")
+    _in_range(v, bad, b)
+    return float(v)
+
+
+def _str_list(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
+        raise bad("a list of strings")
+    return tuple(v)
+
+
+def _name_list(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    return tuple(_check(name, s, "name") for s in _str_list(name, v, bad, b))
+
+
+def _float_list(name: str, v: Any, bad: _Bad, b: _Bounds) -> Any:
+    if (not isinstance(v, list) or not v or not all(
+            isinstance(s, (int, float)) and not isinstance(s, bool) and _finite(s)
+            for s in v)):
+        raise bad("a non-empty list of finite numbers")
+    return tuple(float(s) for s in v)
+
+
+_KINDS: Mapping[str, Callable[[str, Any, _Bad, _Bounds], Any]] = {
+    "str": _str, "name": _name, "bool": _bool, "int": _int, "float": _float,
+    "str_list": _str_list, "name_list": _name_list, "float_list": _float_list,
+}
+"""Field kind -> its check (the clean value, or a :class:`ConfigError` naming the key)."""
 
 
 def _finite(x: float) -> bool:
