@@ -72,33 +72,27 @@ def rms_tail(recs: list[dict], last_s: float) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
-def true_riccati_gain() -> np.ndarray:
-    """Riccati gain of the mock's *true* vertical model, from its default parameters: the
-    paper's b, the thrust lag SIM_ACT_TAU and the linear drag SIM_DRAG_LIN / SIM_MASS_KG
-    (which the agent's nominal model does not have)."""
-    from sitl_mock.params import PARAM_BY_NAME
-    from swarm_service.control.models import altitude_lagged
-    from swarm_service.control.riccati import dare
+def true_riccati_gain(cfg_path: Path) -> np.ndarray:
+    """Riccati gain of the vehicle the mock really is to a controller above it: the
+    first-order lag and input gain fitted to its response (``sitl_mock.model``, asked the way
+    ``swarm report`` asks it), with the config's weights."""
+    from swarm_service.ops.report import mock_true_gain
 
-    tau = PARAM_BY_NAME["SIM_ACT_TAU"].default
-    drag = PARAM_BY_NAME["SIM_DRAG_LIN"].default / PARAM_BY_NAME["SIM_MASS_KG"].default
-    pr = altitude_lagged(tau, q_accel=0.5)
-    A = pr.A.copy()
-    A[0, 0] = -drag
-    true = pr.with_(A=A)
-    return dare(*true.discrete, true.Qd, true.Rd).K
+    K = mock_true_gain(cfg_path)
+    assert K is not None
+    return K
 
 
 GAIN_TOLERANCE = 0.5
-"""Stated tolerance: after 80 s of flight under the mock's default noise, lag, drag and gusts
-the learned gain is within 50 % (relative Frobenius) of the true Riccati gain and closer to it
-than the initial gain K0 (which is 57 % off).  Measured runs: 3 % to 17 %, one run at 96 %
-before the reference trust region existed (see the issue note)."""
+"""Stated tolerance: after 80 s of flight on the mock (ArduCopter's vertical channel, SITL's
+noise) the learned gain is within 50 % (relative Frobenius) of the Riccati gain of the
+first-order model fitted to the mock's response, and closer to it than K0.  Measured
+2026-12-17: 2.4 % and 32.5 % (the true model is a fit: the mock is not first order)."""
 
 
 def test_three_agents_learn_hold_formation_land_and_resume_the_stored_gain(tmp_path, procs):
     logs = fly(tmp_path, procs, 80.0, land_via_command="f2")
-    K_true = true_riccati_gain()
+    K_true = true_riccati_gain(fly.last[0])  # type: ignore[attr-defined]
     learned = 0
     for aid in ("f1", "f2"):
         recs = logs[aid]

@@ -9,7 +9,6 @@ quoted in the README's reliability section.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import selectors
@@ -472,70 +471,42 @@ def test_kill_9_follower_is_restarted_by_the_supervisor_and_resumes_its_gain(
     assert "warning: GUID_TIMEOUT" not in (logs / f"{who}.log").read_text()
 
 
-def test_a_30_percent_payload_drop_is_detected_identified_and_the_learner_readapts(
+def test_a_30_percent_payload_drop_is_absorbed_by_the_autopilot_and_costs_no_learning(
         tmp_path: Path, procs: Procs) -> None:
-    """f1 loses 30 % of its mass in flight (SIM_MASS_PCT = -30).  The mock's autopilot keeps
-    its nominal mass, so for the agent the vehicle suddenly answers its commands 1.43 times
-    as much and is pushed up by a constant 4.2 m/s^2.
-
-    What must happen: the filter's disturbance estimate steps and the agent says the vehicle
-    changed within a second, freezing learning (the critic's old and new data disagree); it
-    identifies the new vehicle (input gain and disturbance) from the velocity increments of
-    the next 5-10 s, re-bases the guard on it and restarts the critic centred on the new
-    operating point; the learner then accepts gains for the new vehicle, which end within
-    the e2e tolerance of its Riccati gain; the formation is back within bounds meanwhile."""
-    from swarm_service.ops.report import mock_true_gain
-
+    """f1 loses 30 % of its mass in flight (SIM_MASS_PCT = -30).  ArduCopter's vertical
+    channel (the mock's since #13) takes it out itself: its acceleration loop's integrator
+    (PSC_ACCZ_I) and the hover-throttle learning bring the vehicle back to answering the
+    commanded acceleration within about a second, so for the agent the vehicle did not change:
+    a short disturbance (0.17 m/s² in its filter's estimate, measured), below the payload
+    monitor's 0.3 m/s².  What must happen: a bounded bump, back in formation, no plant change
+    declared, learning not frozen and going on.  (On the old mock, whose autopilot kept its
+    nominal mass, the same drop was a lasting 1.43x input gain and +4.2 m/s², which the
+    monitor detected and identified; its mechanism stays covered by
+    tests/unit/test_control_readapt.py.)"""
     sw = Swarm(tmp_path, procs, seed=7).start()
     sw.wait_flown(35.0)
     t_change = set_vehicle_param(sw.gcs_port("f1"), 2, "SIM_MASS_PCT", -30.0)
-    sw.wait_flown(35.0 + 60.0, timeout_s=135)  # 60 s on the new vehicle
+    sw.wait_flown(35.0 + 30.0, timeout_s=90)
     sw.stop()
     f1 = sw.recs("f1")
     before = rms_error(f1, t_change - 10.0, t_change)
     peak = peak_error(f1, t_change, t_change + 10.0)
-    after = rms_error(f1, t_change + 25.0, t_change + 45.0)
+    after = rms_error(f1, t_change + 15.0, t_change + 30.0)
     tel = telemetry(f1, t_change)
     back = back_in_formation(f1, t_change)
-    change = first(f1, t_change, type="plant_change")
-    ident = first(f1, t_change, type="plant_identified")
-    gains_after = [g for g in accepted_gains(f1) if g["t"] > ident["t"]]
-    K_new_true = mock_true_gain(sw.cfg, mass_pct=-30.0)
-    K_old_true = mock_true_gain(sw.cfg)
-    assert K_new_true is not None and K_old_true is not None
-    K_end = np.array(tel[-1]["K"])
-    K_change = np.array(gain_in_use(f1, t_change))
-    err_end = float(np.linalg.norm(K_end - K_new_true) / np.linalg.norm(K_new_true))
-    err_change = float(np.linalg.norm(K_change - K_new_true) / np.linalg.norm(K_new_true))
-    first_update = gains_after[0]["t"] - t_change if gains_after else None
-    print(f"mass -30 %: detected after {change['t'] - t_change:.2f} s (disturbance "
-          f"{change['reference_mps2']:+.2f} -> {change['disturbance_mps2']:+.2f} m/s^2); "
-          f"identified after {ident['t'] - t_change:.1f} s: input gain "
-          f"{ident['input_gain']:.3f} (true 1.429), disturbance "
-          f"{ident['disturbance_mps2']:+.2f} m/s^2 (true +4.20) from {ident['samples']} "
-          f"samples; first update for the new vehicle {first_update} s after the change, "
-          f"{len(gains_after)} accepted; gain error to the new vehicle's Riccati gain "
-          f"{err_change:.3f} at the change, {err_end:.3f} at the end; formation RMS "
-          f"{before * 100:.2f} cm before, peak {peak * 100:.1f} cm in the 10 s after, back "
-          f"in formation after {back} s, RMS {after * 100:.2f} cm from 25 s to 45 s after; "
-          f"final K {np.round(K_end, 3).tolist()} (new vehicle "
-          f"{np.round(K_new_true, 3).tolist()})")
-    assert change["t"] - t_change <= 1.5
-    assert ident["fitted"] and ident["input_gain"] == pytest.approx(1 / 0.7, rel=0.1)
-    assert ident["disturbance_mps2"] == pytest.approx(0.3 / 0.7 * 9.81, rel=0.15)
-    assert 0.0 < ident["t"] - change["t"] <= 11.0
-    # 18-28 s in 4 runs, 43.3 s once in CI24: the first accept of a fresh critic has a tail
-    assert gains_after and first_update is not None and first_update <= 55.0
-    assert err_end <= READAPT_GAIN_TOLERANCE
-    assert back is not None and back <= 30.0
+    changes = [r for r in f1 if r["type"] == "plant_change" and r["t"] > t_change]
+    accepted_after = [g for g in accepted_gains(f1) if g["t"] > t_change]
+    print(f"mass -30 %: formation RMS {before * 100:.2f} cm before, peak {peak * 100:.1f} cm "
+          f"in the 10 s after, back in formation after {back} s, RMS {after * 100:.2f} cm from "
+          f"15 s to 30 s after; plant changes declared {len(changes)}; "
+          f"{len(accepted_after)} updates accepted after the drop")
+    assert peak <= 0.15
+    assert back is not None and back <= 10.0
     assert after <= MASS_CHANGE_BOUND_M
+    assert not changes
+    assert tel[-1]["learner_frozen"] is False
     assert not [r for r in f1 if r["type"] == "land" and r["t"] < tel[-1]["t"] - 1]
-    # the new vehicle's model is stored with the gain: a restart resumes it
-    stored = json.loads((tmp_path / "state" / "f1" / "gain.json").read_text())
-    assert stored["payload"]["estimator"]["input_gain"] == pytest.approx(ident["input_gain"])
 
 
 MASS_CHANGE_BOUND_M = 0.05
-"""Formation RMS 25-45 s after a 30 % payload drop."""
-READAPT_GAIN_TOLERANCE = 0.5
-"""The e2e test's tolerance, against the *new* vehicle's Riccati gain."""
+"""Formation RMS 15-30 s after a 30 % payload drop."""

@@ -48,6 +48,14 @@ FORMATION_RMS_M = 0.075
 initial gain with exploration on (tests/system/test_agent_e2e.py, 7.5 cm)."""
 
 
+RECOVERED_BY_S = 10.0
+"""After the hold the formation point steps to where the leader went meanwhile (up to ~0.5 m
+in 5 s of its profile); under the autopilot's jerk limit (ArduCopter's vertical channel since
+#13) the follower flies that step on its large-signal gain K0 and is back in formation in
+about 10 s, not 3 s as on the old mock's instant thrust (12.9 cm RMS 3-8 s after recovery
+was measured on the new mock)."""
+
+
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20,
                           check=check)  # fmt: skip
@@ -253,8 +261,8 @@ def test_swarm_over_namespaced_hosts_holds_formation_detects_a_cut_link_and_reco
     wait_until("f2 to clear its failsafe", lambda: any(
         r["mode"] == "NOMINAL" and r["t"] > t_back for r in f2_failsafe()), 20, tmp_path)
     t_nominal = next(r["t"] for r in f2_failsafe() if r["mode"] == "NOMINAL" and r["t"] > t_back)
-    wait_until("8 s of flight after recovery", lambda: telemetry(tmp_path, "f2")[-1]["t"]
-               >= t_nominal + 8.0, 20, tmp_path)  # fmt: skip
+    wait_until("15 s of flight after recovery", lambda: telemetry(tmp_path, "f2")[-1]["t"]
+               >= t_nominal + RECOVERED_BY_S + 5.0, 30, tmp_path)  # fmt: skip
 
     # 3. land everyone, check clean exits
     for p in agents.values():
@@ -269,7 +277,7 @@ def test_swarm_over_namespaced_hosts_holds_formation_detects_a_cut_link_and_reco
                   and e["t"] > leave["t"])  # fmt: skip
     hold = next(r for r in f2_failsafe() if r["mode"] == "LEADER_HOLD" and r["t"] > t_cut)
     tel_f2 = telemetry(tmp_path, "f2")
-    after = rms(tel_f2, t_nominal + 3.0, t_nominal + 8.0)
+    after = rms(tel_f2, t_nominal + RECOVERED_BY_S, t_nominal + RECOVERED_BY_S + 5.0)
     during_f1 = rms(telemetry(tmp_path, "f1"), t_cut, t_back)
     held = [r["altitude_m"] for r in tel_f2 if hold["t"] <= r["t"] <= t_back]
     print(f"formation RMS before the cut: f1 {before['f1'] * 100:.1f} cm, f2 "
@@ -277,7 +285,8 @@ def test_swarm_over_namespaced_hosts_holds_formation_detects_a_cut_link_and_reco
           f"router saw f2 leave {leave['t'] - t_cut:.2f} s after the cut; f2 LEADER_HOLD "
           f"{hold['t'] - t_cut:.2f} s after the cut; f2 rejoined {rejoin['t'] - t_back:.2f} s "
           f"and NOMINAL {t_nominal - t_back:.2f} s after the link came back; f2 RMS "
-          f"{after * 100:.1f} cm 3-8 s after recovery; hold altitude spread "
+          f"{after * 100:.1f} cm {RECOVERED_BY_S:g}-{RECOVERED_BY_S + 5:g} s after recovery; "
+          f"hold altitude spread "
           f"{(max(held) - min(held)) * 100:.1f} cm")
     assert max(before.values()) <= FORMATION_RMS_M
     assert during_f1 <= FORMATION_RMS_M  # the rest of the swarm is unaffected

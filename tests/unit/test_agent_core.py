@@ -180,7 +180,12 @@ def feed(pr, worker, steps, rng, pace_s=0.002):
 
 
 def test_learner_worker_accepts_improving_gains_within_the_deadline():
-    pr, w = make_worker()
+    """On a clock that only the test moves (time stands still): every step is within its
+    deadline, so this checks what is accepted and where the gain goes, not how busy the
+    machine is (a wall clock missed the 25 ms budget now and then on a loaded 2-core CI
+    machine: the queue wait counts).  Lateness on a clock is tested with a fake clock in
+    test_deadline_fallback_with_a_fake_clock and test_late_learner_steps_are_counted."""
+    pr, w = make_worker(clock=lambda: 0.0)
     with w:
         events = feed(pr, w, 200, np.random.default_rng(0))
     acc = [e for e in events if e.accepted]
