@@ -43,7 +43,53 @@ class Mode(IntEnum):
     @property
     def flying(self) -> bool:
         """Whether the agent commands the vehicle in this mode."""
-        return self in (Mode.NOMINAL, Mode.LEADER_HOLD, Mode.LEADER_LAND)
+        return ACTIONS[self].commands
+
+    @property
+    def actions(self) -> ModeActions:
+        """What the agent does in this mode (:data:`ACTIONS`)."""
+        return ACTIONS[self]
+
+
+@dataclass(frozen=True)
+class ModeActions:
+    """What one failsafe mode makes the agent do; the tick reads this, never the mode.
+
+    A new rule is a new :class:`Mode`, its row in :data:`ACTIONS` and its transition in
+    :meth:`Failsafe.update`; the tick needs no change.
+    """
+
+    commands: bool
+    """Setpoints go to the autopilot (and our HEARTBEAT marks us as its controller)."""
+    learns: bool
+    """The follower's samples are regular: they feed the learner, the lag identifier and the
+    payload monitor."""
+    leader_publishes: bool
+    """The leader publishes its state (False: its telemetry is stale; it has nothing true to
+    tell its followers).  Followers always publish their leader estimate."""
+    holds_formation_point: bool
+    """The follower freezes its leader estimate and ignores its neighbours."""
+    lands: bool
+    """The flight ends: the agent stops and lands the vehicle."""
+    observer_runs: bool
+    """The follower's leader observer advances on its neighbours' states."""
+
+
+ACTIONS: dict[Mode, ModeActions] = {
+    Mode.NOMINAL: ModeActions(commands=True, learns=True, leader_publishes=True,
+                              holds_formation_point=False, lands=False, observer_runs=True),
+    Mode.LEADER_HOLD: ModeActions(commands=True, learns=False, leader_publishes=True,
+                                  holds_formation_point=True, lands=False, observer_runs=False),
+    Mode.LEADER_LAND: ModeActions(commands=True, learns=False, leader_publishes=True,
+                                  holds_formation_point=False, lands=True, observer_runs=False),
+    # passive: no command, no learning; the observer keeps running on the neighbours' states
+    # so that the formation point is current when control resumes
+    Mode.OVERRIDE: ModeActions(commands=False, learns=False, leader_publishes=True,
+                               holds_formation_point=False, lands=False, observer_runs=True),
+    Mode.LINK_LOST: ModeActions(commands=False, learns=False, leader_publishes=False,
+                                holds_formation_point=False, lands=False, observer_runs=True),
+}
+"""The failsafe modes' actions, one row per mode."""
 
 
 @dataclass(frozen=True)
@@ -97,8 +143,18 @@ class Failsafe:
         ``leader_gone`` whether the leader's liveliness token was seen and has disappeared;
         ``vehicle`` the newest HEARTBEAT (None: assume armed in GUIDED, e.g. in unit use).
         """
-        c = self.cfg
-        fresh = leader_fresh and not leader_gone
+        leader_lost_for = self._track_leader(now, leader_fresh and not leader_gone)
+        self._track_ready(now, vehicle)
+        self._track_link(link_age_s >= self.cfg.link_lost_s, now, vehicle)
+        new = self._next_mode(now, leader_lost_for, leader_gone,
+                              vehicle is None or (vehicle.armed and vehicle.guided))
+        if new != self.mode:
+            self.transitions.append((now, self.mode, new))
+            self.mode = new
+        return new
+
+    def _track_leader(self, now: float, fresh: bool) -> float:
+        """Record fresh leader information; returns for how long the leader is lost [s]."""
         if fresh:
             self._leader_seen = True
             self._leader_last = now
@@ -108,14 +164,18 @@ class Failsafe:
             self._leader_back_since = None
         leader_lost_for = (now - self._leader_last) if (self._leader_seen and
                                                         self._leader_last is not None) else 0.0
-        if leader_lost_for >= c.leader_land_s:
+        if leader_lost_for >= self.cfg.leader_land_s:
             self.land_latched = True
+        return leader_lost_for
+
+    def _track_ready(self, now: float, vehicle: VehicleView | None) -> None:
         ready = vehicle is None or (vehicle.armed and vehicle.guided)
         if not ready:
             self._ready_since = None
         elif self._ready_since is None:
             self._ready_since = now
-        link_bad = link_age_s >= c.link_lost_s
+
+    def _track_link(self, link_bad: bool, now: float, vehicle: VehicleView | None) -> None:
         if link_bad and self._link_lost_at is None:
             self._link_lost_at = now
         if (not link_bad and self._link_lost_at is not None and vehicle is not None
@@ -123,22 +183,20 @@ class Failsafe:
             self._link_lost_at = None  # link back and a HEARTBEAT re-read after the loss
         if not link_bad and self._link_lost_at is not None and vehicle is None:
             self._link_lost_at = None
-        if self._link_lost_at is not None:
-            new = Mode.LINK_LOST
-        elif not ready or (self.mode in (Mode.OVERRIDE, Mode.LINK_LOST) and
-                           self._ready_since is not None and now - self._ready_since < c.clear_s):
-            new = Mode.OVERRIDE
-        elif self.land_latched:
-            new = Mode.LEADER_LAND
-        elif leader_lost_for >= c.leader_lost_s or (leader_gone and self._leader_seen):
-            new = Mode.LEADER_HOLD
-        elif self.mode == Mode.LEADER_HOLD and not (
-                self._leader_back_since is not None and now - self._leader_back_since >= c.clear_s):
-            new = Mode.LEADER_HOLD  # clearing rule: leader back continuously for clear_s
-        else:
-            new = Mode.NOMINAL
-        if new != self.mode:
-            self.transitions.append((now, self.mode, new))
-            self.mode = new
-        return new
 
+    def _next_mode(self, now: float, leader_lost_for: float, leader_gone: bool,
+                   ready: bool) -> Mode:
+        c = self.cfg
+        if self._link_lost_at is not None:
+            return Mode.LINK_LOST
+        if not ready or (self.mode in (Mode.OVERRIDE, Mode.LINK_LOST) and
+                         self._ready_since is not None and now - self._ready_since < c.clear_s):
+            return Mode.OVERRIDE
+        if self.land_latched:
+            return Mode.LEADER_LAND
+        if leader_lost_for >= c.leader_lost_s or (leader_gone and self._leader_seen):
+            return Mode.LEADER_HOLD
+        if self.mode == Mode.LEADER_HOLD and not (
+                self._leader_back_since is not None and now - self._leader_back_since >= c.clear_s):
+            return Mode.LEADER_HOLD  # clearing rule: leader back continuously for clear_s
+        return Mode.NOMINAL

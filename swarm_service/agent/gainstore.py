@@ -21,6 +21,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,8 +58,11 @@ def _finite(o: Any) -> bool:
 
 
 class GainStore:
-    def __init__(self, directory: str | Path, agent_id: str) -> None:
+    def __init__(self, directory: str | Path, agent_id: str,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self.dir = Path(directory)
+        self._wall_clock = wall_clock
+        """``saved_unix_s`` of each record [s since the epoch]."""
         self.agent = agent_id
         self.path = self.dir / "gain.json"
         self.prev = self.dir / "gain.json.prev"
@@ -76,7 +80,7 @@ class GainStore:
             raise ValueError("gain store: refusing to save non-finite values")
         generation = self.generation + 1
         doc: dict[str, Any] = {"format": FORMAT, "version": VERSION, "agent": self.agent,
-                               "generation": generation, "saved_unix_s": time.time(),
+                               "generation": generation, "saved_unix_s": self._wall_clock(),
                                "payload": payload}
         doc["sha256"] = _digest(doc)
         data = json.dumps(doc, allow_nan=False).encode()

@@ -41,7 +41,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -132,6 +132,45 @@ class Notice:
     """"gain_save_failed" or "gain_saved"."""
     message: str
     fields: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Freeze:
+    """Stop learning now (:meth:`LearnerWorker.freeze`)."""
+
+    why: str
+    t_s: float
+
+
+@dataclass(frozen=True)
+class Relearn:
+    """Unfreeze with a fresh critic (:meth:`LearnerWorker.relearn`)."""
+
+    centre: Array | None
+
+
+@dataclass(frozen=True)
+class Rebase:
+    """Judge candidates against another model (:meth:`LearnerWorker.rebase`)."""
+
+    Ad: Array
+    Bd: Array
+    limits: GuardLimits
+    reference_P: Array | None
+
+
+LearnerCommand = Freeze | Relearn | Rebase
+"""What the pure tick asks of the learner worker; the shell performs it."""
+
+
+@dataclass(frozen=True)
+class LearnerResults:
+    """What the learner worker said at the end of the previous tick (the tick's input)."""
+
+    events: tuple[GainEvent, ...] = ()
+    notices: tuple[Notice, ...] = ()
+    counters: LearnerCounters = field(default_factory=lambda: LearnerCounters())
+    snapshot: dict[str, Any] = field(default_factory=dict)
 
 
 class LearnerWorker:
@@ -437,6 +476,23 @@ class LearnerWorker:
         """Judge candidates against another model from now on (an identified vehicle)."""
         self._guard = (np.array(Ad), np.array(Bd), limits)
         self.reference_P = None if reference_P is None else np.array(reference_P)
+
+    def apply(self, cmd: LearnerCommand) -> None:
+        """Perform one of the tick's commands."""
+        if isinstance(cmd, Freeze):
+            self.freeze(cmd.why, cmd.t_s)
+        elif isinstance(cmd, Relearn):
+            self.relearn(cmd.centre)
+        else:
+            self.rebase(cmd.Ad, cmd.Bd, cmd.limits, cmd.reference_P)
+
+    def results(self, now_s: float) -> LearnerResults:
+        """:meth:`poll` and everything the tick reads of the worker, as one value."""
+        events = self.poll(now_s)
+        notices = self.take_notices()
+        cn = self.counters
+        return LearnerResults(tuple(events), tuple(notices),
+                              replace(cn, rejected=dict(cn.rejected)), self.snapshot())
 
     def snapshot(self) -> dict[str, Any]:
         cn = self.counters

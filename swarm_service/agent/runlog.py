@@ -38,7 +38,8 @@ def _clean(o: Any) -> Any:
 class RunLog:
     def __init__(self, path: str | Path, agent_id: str,
                  warn: Callable[[str], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, retry_s: float = 5.0) -> None:
+                 clock: Callable[[], float] = time.monotonic, retry_s: float = 5.0,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self.path = Path(path)
         self.agent = agent_id
         self.write_errors = 0
@@ -46,6 +47,8 @@ class RunLog:
         self.last_error = ""
         self._warn = warn or (lambda s: None)
         self._clock = clock
+        self._wall_clock = wall_clock
+        """The records' ``t`` [s since the epoch]."""
         self._retry_s = retry_s
         self._fd: int | None = None
         self._closed = False
@@ -95,7 +98,7 @@ class RunLog:
                 self._torn = data[done - 1] != 0x0A  # '\n'
 
     def _encode(self, kind: str, fields: dict[str, Any]) -> bytes:
-        rec = {"t": time.time(), "agent": self.agent, "type": kind, **_clean(fields)}
+        rec = {"t": self._wall_clock(), "agent": self.agent, "type": kind, **_clean(fields)}
         return (json.dumps(rec, separators=(",", ":"), allow_nan=False) + "\n").encode()
 
     def write(self, kind: str, **fields: Any) -> None:

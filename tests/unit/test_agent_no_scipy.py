@@ -69,23 +69,24 @@ def test_building_and_stepping_a_follower_loads_no_scipy(tmp_path):
                                         Path({str(tmp_path)!r}) / "state", "rls", 0.05))
         cfg = config.load(cfg_path)
         a = Agent(cfg, AgentOptions("f1", log_path=Path({str(tmp_path)!r}) / "f1.jsonl"))
-        a._setup_controller(VerticalState(2.0, 0.0))
+        tick = a.prepare_flight(VerticalState(2.0, 0.0))
         lr = a.worker.learner
         rng = np.random.default_rng(1)
-        Ad, Bd = a.pr.discrete
-        xi, proposals = rng.normal(size=a.pr.n), 0
+        pr = tick.model.pr
+        Ad, Bd = pr.discrete
+        xi, proposals = rng.normal(size=pr.n), 0
         v = np.zeros(lr.n_exo)  # the formation point's climb rate (exogenous input)
         for k in range(600):
             u = -lr.K @ xi + 0.3 * rng.normal(size=1)
-            xi_next = Ad @ xi + Bd @ u + 1e-3 * rng.normal(size=a.pr.n)
+            xi_next = Ad @ xi + Bd @ u + 1e-3 * rng.normal(size=pr.n)
             v = v + 0.01 * rng.normal(size=lr.n_exo)
             c = lr.observe(np.concatenate([xi, v]), u, np.concatenate([xi_next, v]))
             if c is not None:
                 proposals += 1
                 lr.accept(c)
-            xi = xi_next if np.linalg.norm(xi_next) < 10 else rng.normal(size=a.pr.n)
+            xi = xi_next if np.linalg.norm(xi_next) < 10 else rng.normal(size=pr.n)
         assert proposals > 0, "the learner never proposed a gain"
-        out = a.follower.step(VerticalState(2.1, 0.1), 0.05, 1.0, [(1.0, np.zeros(2))], True)
+        out = tick.follower.step(VerticalState(2.1, 0.1), 0.05, 1.0, [(1.0, np.zeros(2))], True)
         assert np.isfinite(out.a_up_mps2)
         loaded = sorted(m for m in sys.modules if m == "scipy" or m.startswith("scipy."))
         print("SCIPY", len(loaded), loaded[:3])

@@ -306,17 +306,17 @@ def test_a_restarted_agent_resumes_the_identified_vehicle_with_its_gain(tmp_path
     from swarm_service.agent.runner import model_with_input_gain
 
     a = _agent(tmp_path)
-    K = (a.K_star * 0.9).ravel().tolist()
+    K = (a.builder.model.K_star * 0.9).ravel().tolist()
     a.store.save({"K": K, "kind": "rls",
                   "estimator": {"input_gain": 1.4, "disturbance_mps2": 4.0}})
-    a._setup_controller(VerticalState(2.0, 0.0))
-    est = a.follower.estimator
+    tick = a.prepare_flight(VerticalState(2.0, 0.0))
+    est = tick.follower.estimator
     assert est.beta == pytest.approx(1.4) and est.disturbance == pytest.approx(4.0)
-    pm = model_with_input_gain(a.pr, 1.4)
-    np.testing.assert_allclose(a.K_star, dare(*pm.discrete, pm.Qd, pm.Rd).K, rtol=1e-8)
+    pm = model_with_input_gain(tick.model.pr, 1.4)
+    np.testing.assert_allclose(tick.model.K_star, dare(*pm.discrete, pm.Qd, pm.Rd).K, rtol=1e-8)
     np.testing.assert_allclose(a.worker.Ad, pm.discrete[0])  # the guard judges the new one
-    np.testing.assert_allclose(a.follower.K.ravel(), K)
-    assert a.follower.exogenous and a.worker.learner.n_exo == 1
+    np.testing.assert_allclose(tick.follower.K.ravel(), K)
+    assert tick.follower.exogenous and a.worker.learner.n_exo == 1
     a.log.close()
 
 
@@ -325,13 +325,15 @@ def test_the_agent_freezes_on_a_change_and_restarts_learning_on_the_identified_v
     from swarm_service.agent.controller import VerticalState
     from swarm_service.agent.runlog import read_records
 
+    from swarm_service.agent.vehicle_model import Sink
+
     a = _agent(tmp_path)
-    a._setup_controller(VerticalState(2.0, 0.0))
-    fc, w, mon = a.follower, a.worker, a.plant_monitor
-    assert mon is not None
+    tick = a.prepare_flight(VerticalState(2.0, 0.0))
+    fc, w, model = tick.follower, a.worker, tick.model
+    assert model.monitor is not None
     rng = np.random.default_rng(0)
     # a vehicle that answers 1.43x and is pushed up by 4.2 m/s² from t = 20 s
-    pr = a.pr
+    pr = model.pr
     A = pr.A.copy()
     x = np.array([0.0, 2.0 + fc.offset_m, 0.0])
     zeta = np.array([2.0, 0.0])
@@ -342,7 +344,12 @@ def test_the_agent_freezes_on_a_change_and_restarts_learning_on_the_identified_v
         Ad, Bd = zoh(A, pr.B, pr.Ts)
         meas = VerticalState(x[1] + 0.005 * rng.normal(), x[0] + 0.01 * rng.normal())
         out = fc.step(meas, pr.Ts, t, [(5.0, zeta)], True)
-        a._plant_watch(t, out, meas, True)
+        sink = Sink()
+        model.watch_plant(t, out, meas, True, fc, sink)
+        for cmd in sink.learner:  # what the shell does with the tick's learner commands
+            w.apply(cmd)
+        for kind, fields in sink.log:
+            a.log.write(kind, **fields)
         x = Ad @ x + Bd[:, 0] * out.u + np.array([d * pr.Ts, 0.5 * d * pr.Ts**2, 0.0])
     a.log.close()
     recs = read_records(tmp_path / "f1.jsonl")
@@ -352,5 +359,5 @@ def test_the_agent_freezes_on_a_change_and_restarts_learning_on_the_identified_v
     assert ident["fitted"] and ident["input_gain"] == pytest.approx(1.43, rel=0.1)
     assert fc.estimator.beta == pytest.approx(ident["input_gain"])
     assert not w.counters.frozen  # restarted with a fresh critic
-    assert a._plant_model[0] == pytest.approx(ident["input_gain"])
+    assert model.plant[0] == pytest.approx(ident["input_gain"])
     assert len(ident["centre"]) == w.learner.nz
