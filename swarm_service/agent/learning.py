@@ -364,57 +364,73 @@ class LearnerWorker:
                 r = self._out.get_nowait()
             except queue.Empty:
                 break
-            cn = self.counters
-            cn.steps += 1
-            late = r.elapsed_s > self.deadline_s
-            if late:
-                cn.deadline_misses += 1
-            c = r.candidate
-            if c is None or cn.frozen:
-                continue  # nothing proposed, or finished after a freeze: not applied
-            reason: str | None = "late" if late else r.reason
-            old = self.K
-            if self._p_diverged(c.P):
-                finite = bool(np.all(np.isfinite(c.P)))
-                if reason is None:
-                    reason = "trust_region" if finite else "non_finite"
-                cn.p_diverged_in_row += 1
-                if cn.p_diverged_in_row >= self.p_diverged_after or not finite:
-                    self._freeze("p_diverged", now_s)  # a non-finite critic is broken now
-            else:
-                cn.p_diverged_in_row = 0
-            if reason is None:
-                self.K = np.array(c.K)
-                cn.accepted += 1
-                cn.consecutive_rejections = 0
-                cn.critic_rejections = 0
-                cn.relearns = 0
-            else:
-                cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
-                cn.consecutive_rejections += 1
-                cn.critic_rejections += 1
-                if cn.consecutive_rejections >= self.max_rej:
-                    self._freeze("rejections", now_s)
-            self._decisions.put((c, reason is None, None))
-            if (reason is not None and not cn.frozen and self.restart_after_rejections
-                    and cn.critic_rejections >= self.restart_after_rejections
-                    and cn.relearns < self.max_relearns
-                    and hasattr(self.learner, "reset")):
-                # a critic that has proposed nothing usable for this long is biased (its
-                # early data were a transient: take-off, the first approach to formation);
-                # start afresh from today's data, flying on the same gain meanwhile
-                self._decisions.put((None, False, None))
-                cn.relearns += 1
-                cn.relearns_total += 1
-                cn.critic_restarts += 1
-                cn.critic_rejections = 0
-                cn.p_diverged_in_row = 0
-            events.append(GainEvent(
-                t_s=now_s, accepted=reason is None, reason=reason or "accepted",
-                old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
-                theta=[float(v) for v in c.theta], diag_P=[float(v) for v in np.diag(c.P)],
-                elapsed_ms=r.elapsed_s * 1e3, samples=c.samples))
+            ev = self._judge(r, now_s)
+            if ev is not None:
+                events.append(ev)
         return events
+
+    def _judge(self, r: StepResult, now_s: float) -> GainEvent | None:
+        """Decide on one finished step: its gain event, or None (nothing to decide)."""
+        cn = self.counters
+        cn.steps += 1
+        late = r.elapsed_s > self.deadline_s
+        if late:
+            cn.deadline_misses += 1
+        c = r.candidate
+        if c is None or cn.frozen:
+            return None  # nothing proposed, or finished after a freeze: not applied
+        reason = self._reason(c, "late" if late else r.reason, now_s)
+        old = self.K
+        if reason is None:
+            self.K = np.array(c.K)
+            cn.accepted += 1
+            cn.consecutive_rejections = 0
+            cn.critic_rejections = 0
+            cn.relearns = 0
+        else:
+            cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
+            cn.consecutive_rejections += 1
+            cn.critic_rejections += 1
+            if cn.consecutive_rejections >= self.max_rej:
+                self._freeze("rejections", now_s)
+        self._decisions.put((c, reason is None, None))
+        if reason is not None:
+            self._maybe_restart_critic()
+        return GainEvent(
+            t_s=now_s, accepted=reason is None, reason=reason or "accepted",
+            old_K=[float(v) for v in old.ravel()], new_K=[float(v) for v in c.K.ravel()],
+            theta=[float(v) for v in c.theta], diag_P=[float(v) for v in np.diag(c.P)],
+            elapsed_ms=r.elapsed_s * 1e3, samples=c.samples)
+
+    def _reason(self, c: Candidate, reason: str | None, now_s: float) -> str | None:
+        """Why ``c`` is rejected (None: accepted), with the critic's divergence judged."""
+        cn = self.counters
+        if self._p_diverged(c.P):
+            finite = bool(np.all(np.isfinite(c.P)))
+            if reason is None:
+                reason = "trust_region" if finite else "non_finite"
+            cn.p_diverged_in_row += 1
+            if cn.p_diverged_in_row >= self.p_diverged_after or not finite:
+                self._freeze("p_diverged", now_s)  # a non-finite critic is broken now
+        else:
+            cn.p_diverged_in_row = 0
+        return reason
+
+    def _maybe_restart_critic(self) -> None:
+        cn = self.counters
+        if (not cn.frozen and self.restart_after_rejections
+                and cn.critic_rejections >= self.restart_after_rejections
+                and cn.relearns < self.max_relearns
+                and hasattr(self.learner, "reset")):
+            # a critic that has proposed nothing usable for this long is biased (its
+            # early data were a transient: take-off, the first approach to formation);
+            # start afresh from today's data, flying on the same gain meanwhile
+            self._decisions.put((None, False, None))
+            cn.relearns += 1
+            cn.relearns_total += 1
+            cn.critic_restarts += 1
+            cn.critic_rejections = 0
+            cn.p_diverged_in_row = 0
 
     def _p_diverged(self, P: Array) -> bool:
         if not np.all(np.isfinite(P)):

@@ -133,12 +133,19 @@ def implausible(
     heard); ``own_zeta0_m`` the receiver's current leader
     altitude estimate (``None``: no estimate yet).  Pure.
     """
+    return (_role(sender_is_leader, st) or _fields(sender_is_leader, st, q, lim)
+            or _jump(st.altitude_m, st.zeta[0], lim.jump_allowance_m(dt_s), prev, own_zeta0_m))
+
+
+def _role(sender_is_leader: bool, st: StateLike) -> Reason | None:
     hops = st.hops_to_leader
     if sender_is_leader:
-        if st.role != "leader" or hops != 0:
-            return Reason.ROLE
-    elif st.role != "follower" or hops == 0:
-        return Reason.ROLE
+        return Reason.ROLE if st.role != "leader" or hops != 0 else None
+    return Reason.ROLE if st.role != "follower" or hops == 0 else None
+
+
+def _fields(sender_is_leader: bool, st: StateLike, q: int,
+            lim: PlausibilityLimits) -> Reason | None:
     zeta = st.zeta
     if len(zeta) != q or q < 2:
         return Reason.ZETA_SHAPE
@@ -153,11 +160,15 @@ def implausible(
     if sender_is_leader and (abs(zeta[0] - st.altitude_m) > lim.consistency_m
                              or abs(zeta[1] - st.vz_mps) > lim.consistency_mps):
         return Reason.INCONSISTENT
-    allow = lim.jump_allowance_m(dt_s)
-    if prev is not None and (abs(st.altitude_m - prev[0]) > allow
-                             or abs(zeta[0] - prev[1]) > allow):
+    return None
+
+
+def _jump(altitude_m: float, zeta0_m: float, allow: float,
+          prev: tuple[float, float, float] | None, own_zeta0_m: float | None) -> Reason | None:
+    if prev is not None and (abs(altitude_m - prev[0]) > allow
+                             or abs(zeta0_m - prev[1]) > allow):
         return Reason.JUMP_SENDER
-    if own_zeta0_m is not None and abs(zeta[0] - own_zeta0_m) > allow:
+    if own_zeta0_m is not None and abs(zeta0_m - own_zeta0_m) > allow:
         return Reason.JUMP_ESTIMATE
     return None
 

@@ -408,7 +408,7 @@ class Agent:
             st = self.loop.stats
             self.log.write("telemetry", **out.telemetry_log,
                            exec_ms=st.exec_s[-1] * 1e3 if st.exec_s else 0.0,
-                           heartbeat_requests=link.heartbeat_requests, **self._counters())
+                           heartbeat_requests=link.heartbeat_requests, **self._shell_counters())
         if out.publish_telemetry:
             try:
                 bus.publish_telemetry(self.telemetry(link, bus, now))
@@ -474,6 +474,11 @@ class Agent:
         return self.worker.snapshot() if self.worker is not None else {}
 
     def _counters(self) -> dict[str, Any]:
+        """The counters of a run-log telemetry record: the shell's and the tick's."""
+        return {**self._shell_counters(),
+                **(self.tick.counters() if self.tick is not None else {})}
+
+    def _shell_counters(self) -> dict[str, Any]:
         w = self._worker_snapshot()
         st = self.loop.stats
         return {"deadline_misses": int(w.get("deadline_misses", 0)),
@@ -484,8 +489,7 @@ class Agent:
                 "gain_save_errors": int(w.get("save_errors", 0)),
                 "log_write_errors": self.log.write_errors,
                 "overruns": st.overruns, "skipped": st.skipped,
-                "setpoints_refused": self.setpoints_refused,
-                **(self.tick.counters() if self.tick is not None else {})}
+                "setpoints_refused": self.setpoints_refused}
 
     def telemetry(self, link: VehiclePort, bus: SwarmPort, now: float) -> dict[str, Any]:
         """The telemetry published on the bus: the loop's, the link's, the bus's, the

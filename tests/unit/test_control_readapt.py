@@ -324,7 +324,6 @@ def test_the_agent_freezes_on_a_change_and_restarts_learning_on_the_identified_v
         tmp_path):
     from swarm_service.agent.controller import VerticalState
     from swarm_service.agent.runlog import read_records
-
     from swarm_service.agent.vehicle_model import Sink
 
     a = _agent(tmp_path)
