@@ -72,6 +72,94 @@ def signing_config(cfg: SwarmConfig, me: AgentConfig, state_dir: Path) -> Any:
                          require_signed_telemetry=cfg.mavlink.require_signed_telemetry)
 
 
+def bus_config(cfg: SwarmConfig, me: AgentConfig) -> Any:
+    """Agent ``me``'s :class:`~swarm_service.bus.BusConfig` from ``[zenoh]`` (and its own
+    ``zenoh_listen`` / ``zenoh_connect``): mode, endpoints, lease, user/password, TLS or
+    mTLS, and the per-agent ACL.  ``{id}`` in a path is this agent's id."""
+    from swarm_service.bus import (
+        BusConfig,
+        Mode,
+        TlsConfig,
+        UserPasswordAuth,
+        agent_acl,
+        parse_endpoints,
+    )
+
+    z = cfg.zenoh
+    listen = me.zenoh_listen or z.listen
+    connect = me.zenoh_connect or z.connect
+    auth = None
+    pw = z.path(z.user_password_file, me.id)
+    if pw is not None:
+        dictionary = z.path(z.user_password_dictionary, me.id)
+        auth = UserPasswordAuth(me.id, Path(pw), Path(dictionary) if dictionary else None)
+    tls = None
+    ca = z.path(z.tls_root_ca, me.id)
+    if ca is not None:
+        cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
+        tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
+                        mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
+    acl = (agent_acl(cfg.name, [a.id for a in cfg.agents], z.acl_operators,
+                     usernames=auth is not None, cert_common_names=z.tls_mtls)
+           if z.acl else None)
+    return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
+                     listen=tuple(parse_endpoints(list(listen))) if listen else None,
+                     multicast_scouting=z.multicast_scouting,
+                     gossip_scouting=z.gossip_scouting, lease_s=z.lease_s,
+                     reconnect_max_s=z.reconnect_max_s, auth=auth, tls=tls,
+                     access_control=acl)
+
+
+def read_autopilot_limits(link: VehiclePort, hb: FlightHeartbeat, cfg: SwarmConfig,
+                          me: AgentConfig, write: Callable[..., None],
+                          progress: Progress) -> tuple[Any, VerticalEnvelope]:
+    """Read what the autopilot enforces on a vertical acceleration target
+    (:mod:`swarm_service.mavlink.limits`), build the envelope every command passes
+    through from it and the config, and say once what could not be read or is unsafe:
+    GUID_TIMEOUT / COM_OF_LOSS_T above 1 s, an autopilot fence below our ceiling, a GCS
+    failsafe that does not count our HEARTBEAT.  Returns (the limits, the envelope)."""
+    from swarm_service.mavlink.limits import read_limits
+
+    lim = cfg.limits
+    ap = read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2),
+                     bool(hb.is_px4))
+    write("autopilot_limits", source=ap.source, jerk_mps3=ap.jerk_mps3,
+                   accel_up_mps2=ap.accel_up_mps2, accel_down_mps2=ap.accel_down_mps2,
+                   climb_max_mps=ap.climb_max_mps, descent_max_mps=ap.descent_max_mps,
+                   setpoint_timeout_s=ap.setpoint_timeout_s,
+                   fence_alt_max_m=ap.fence_alt_max_m, gcs_failsafe=ap.gcs_failsafe,
+                   gcs_sysid=ap.gcs_sysid, missing=list(ap.missing))
+    if ap.source == "fallback":
+        progress(f"{me.id}: warning: the autopilot's vertical limits could not be "
+                      f"read; flying on conservative ones (jerk {ap.jerk_mps3:g} m/s³, "
+                      f"±{ap.accel_up_mps2:g} m/s², climb {ap.climb_max_mps:g} / descent "
+                      f"{ap.descent_max_mps:g} m/s)")
+    name = "COM_OF_LOSS_T" if hb.is_px4 else "GUID_TIMEOUT"
+    v = ap.setpoint_timeout_s
+    write("autopilot_param", name=name, value=v)
+    if v is not None and v > 1.0:
+        progress(f"{me.id}: warning: {name} is {v:g} s; if this link dies the "
+                      f"vehicle flies its last acceleration target for that long "
+                      "(1 s is recommended for swarms)")
+    ceiling = lim.max_altitude_m
+    if ap.fence_alt_max_m is not None and ap.fence_alt_max_m < ceiling + lim.envelope_margin_m:
+        ceiling = max(ap.fence_alt_max_m - lim.envelope_margin_m, lim.min_altitude_m + 0.1)
+        progress(f"{me.id}: the autopilot's fence (FENCE_ALT_MAX "
+                      f"{ap.fence_alt_max_m:g} m) is below limits.max_altitude_m "
+                      f"{lim.max_altitude_m:g} m + margin: flying below {ceiling:g} m")
+    if ap.gcs_failsafe and ap.gcs_sysid is not None and ap.gcs_sysid != me.sysid:
+        progress(f"{me.id}: note: the GCS failsafe (FS_GCS_ENABLE) counts HEARTBEATs "
+                      f"from system {ap.gcs_sysid} (MAV_GCS_SYSID) only, not this agent's "
+                      f"(system {me.sysid}): it does not notice this agent dying")
+    return ap, VerticalEnvelope(
+        accel_up_mps2=min(lim.accel_up_mps2, ap.accel_up_mps2),
+        accel_down_mps2=min(lim.accel_down_mps2, ap.accel_down_mps2),
+        min_altitude_m=lim.min_altitude_m, max_altitude_m=ceiling,
+        climb_max_mps=min(lim.max_climb_mps, ap.climb_max_mps),
+        descent_max_mps=min(lim.max_descent_mps, ap.descent_max_mps),
+        jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
+
+
 @dataclass
 class AgentOptions:
     """Per-process options (CLI flags over the config file)."""
@@ -151,41 +239,7 @@ class Agent:
         signal.signal(signal.SIGTERM, handler)
 
     def _bus_config(self) -> Any:
-        """The agent's :class:`~swarm_service.bus.BusConfig` from ``[zenoh]`` (and its own
-        ``zenoh_listen`` / ``zenoh_connect``): mode, endpoints, lease, user/password, TLS or
-        mTLS, and the per-agent ACL.  ``{id}`` in a path is this agent's id."""
-        from swarm_service.bus import (
-            BusConfig,
-            Mode,
-            TlsConfig,
-            UserPasswordAuth,
-            agent_acl,
-            parse_endpoints,
-        )
-
-        z, me = self.cfg.zenoh, self.me
-        listen = me.zenoh_listen or z.listen
-        connect = me.zenoh_connect or z.connect
-        auth = None
-        pw = z.path(z.user_password_file, me.id)
-        if pw is not None:
-            dictionary = z.path(z.user_password_dictionary, me.id)
-            auth = UserPasswordAuth(me.id, Path(pw), Path(dictionary) if dictionary else None)
-        tls = None
-        ca = z.path(z.tls_root_ca, me.id)
-        if ca is not None:
-            cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
-            tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
-                            mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
-        acl = (agent_acl(self.cfg.name, [a.id for a in self.cfg.agents], z.acl_operators,
-                         usernames=auth is not None, cert_common_names=z.tls_mtls)
-               if z.acl else None)
-        return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
-                         listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                         multicast_scouting=z.multicast_scouting,
-                         gossip_scouting=z.gossip_scouting, lease_s=z.lease_s,
-                         reconnect_max_s=z.reconnect_max_s, auth=auth, tls=tls,
-                         access_control=acl)
+        return bus_config(self.cfg, self.me)
 
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""
@@ -224,7 +278,8 @@ class Agent:
                 if ver is not None:
                     self.log.write("autopilot", version=ver.flight_sw_version_text,
                                    capabilities=list(ver.capability_names))
-                self._read_autopilot_limits(link, hb)
+                self.ap_limits, self.envelope = read_autopilot_limits(
+                    link, hb, cfg, me, self.log.write, self.progress)
                 pos_hz = min(50.0, max(25.0, 2.0 / cfg.timing.period_s))
                 from swarm_service.mavlink.telemetry import (
                     MSG_ID_ATTITUDE,
@@ -279,54 +334,6 @@ class Agent:
         return 0
 
     # ------------------------------------------------------------------ setup
-
-    def _read_autopilot_limits(self, link: VehiclePort, hb: FlightHeartbeat) -> None:
-        """Read what the autopilot enforces on a vertical acceleration target
-        (:mod:`swarm_service.mavlink.limits`), build the envelope every command passes
-        through from it and the config, and say once what could not be read or is unsafe:
-        GUID_TIMEOUT / COM_OF_LOSS_T above 1 s, an autopilot fence below our ceiling, a GCS
-        failsafe that does not count our HEARTBEAT."""
-        from swarm_service.mavlink.limits import read_limits
-
-        me, lim = self.me, self.cfg.limits
-        ap = read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2),
-                         bool(hb.is_px4))
-        self.ap_limits = ap
-        self.log.write("autopilot_limits", source=ap.source, jerk_mps3=ap.jerk_mps3,
-                       accel_up_mps2=ap.accel_up_mps2, accel_down_mps2=ap.accel_down_mps2,
-                       climb_max_mps=ap.climb_max_mps, descent_max_mps=ap.descent_max_mps,
-                       setpoint_timeout_s=ap.setpoint_timeout_s,
-                       fence_alt_max_m=ap.fence_alt_max_m, gcs_failsafe=ap.gcs_failsafe,
-                       gcs_sysid=ap.gcs_sysid, missing=list(ap.missing))
-        if ap.source == "fallback":
-            self.progress(f"{me.id}: warning: the autopilot's vertical limits could not be "
-                          f"read; flying on conservative ones (jerk {ap.jerk_mps3:g} m/s³, "
-                          f"±{ap.accel_up_mps2:g} m/s², climb {ap.climb_max_mps:g} / descent "
-                          f"{ap.descent_max_mps:g} m/s)")
-        name = "COM_OF_LOSS_T" if hb.is_px4 else "GUID_TIMEOUT"
-        v = ap.setpoint_timeout_s
-        self.log.write("autopilot_param", name=name, value=v)
-        if v is not None and v > 1.0:
-            self.progress(f"{me.id}: warning: {name} is {v:g} s; if this link dies the "
-                          f"vehicle flies its last acceleration target for that long "
-                          "(1 s is recommended for swarms)")
-        ceiling = lim.max_altitude_m
-        if ap.fence_alt_max_m is not None and ap.fence_alt_max_m < ceiling + lim.envelope_margin_m:
-            ceiling = max(ap.fence_alt_max_m - lim.envelope_margin_m, lim.min_altitude_m + 0.1)
-            self.progress(f"{me.id}: the autopilot's fence (FENCE_ALT_MAX "
-                          f"{ap.fence_alt_max_m:g} m) is below limits.max_altitude_m "
-                          f"{lim.max_altitude_m:g} m + margin: flying below {ceiling:g} m")
-        if ap.gcs_failsafe and ap.gcs_sysid is not None and ap.gcs_sysid != me.sysid:
-            self.progress(f"{me.id}: note: the GCS failsafe (FS_GCS_ENABLE) counts HEARTBEATs "
-                          f"from system {ap.gcs_sysid} (MAV_GCS_SYSID) only, not this agent's "
-                          f"(system {me.sysid}): it does not notice this agent dying")
-        self.envelope = VerticalEnvelope(
-            accel_up_mps2=min(lim.accel_up_mps2, ap.accel_up_mps2),
-            accel_down_mps2=min(lim.accel_down_mps2, ap.accel_down_mps2),
-            min_altitude_m=lim.min_altitude_m, max_altitude_m=ceiling,
-            climb_max_mps=min(lim.max_climb_mps, ap.climb_max_mps),
-            descent_max_mps=min(lim.max_descent_mps, ap.descent_max_mps),
-            jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
 
     def _airborne_already(self, link: VehiclePort) -> Any:
         """The current position if the vehicle is armed, in GUIDED and above the minimum
