@@ -41,9 +41,15 @@ class HeartbeatView(Protocol):
     def mode_name(self) -> str: ...
 
 
-class FlightHeartbeat(HeartbeatView, Protocol):
+class AutopilotProfileView(Protocol):
+    """The link's autopilot profile (``swarm_service.mavlink.profiles``): its name, how its
+    vertical limits are read and which parameter holds its setpoint timeout."""
+
     @property
-    def is_px4(self) -> bool: ...
+    def label(self) -> str: ...
+    @property
+    def setpoint_timeout_param(self) -> str: ...
+    def read_limits(self, read: Callable[[str], float | None]) -> Any: ...
 
 
 class StateBody(Protocol):
@@ -96,6 +102,8 @@ class VehiclePort(Protocol):
     """The autopilot link as the shell uses it (``VehicleLink``)."""
 
     # set-up
+    @property
+    def profile(self) -> AutopilotProfileView: ...
     def connect(self, timeout_s: float) -> None: ...
     def wait_heartbeat(self, expected_sysid: int | None = None,
                        timeout_s: float = 5.0) -> Any: ...

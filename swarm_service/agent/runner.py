@@ -43,7 +43,7 @@ from swarm_service.agent.envelope import VerticalEnvelope
 from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import LearnerResults, LearnerWorker
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
-from swarm_service.agent.ports import Clock, FlightHeartbeat, SwarmPort, VehiclePort
+from swarm_service.agent.ports import Clock, SwarmPort, VehiclePort
 from swarm_service.agent.readiness import notify_ready
 from swarm_service.agent.runlog import RunLog
 from swarm_service.agent.setup import FlightBuilder
@@ -72,57 +72,16 @@ def signing_config(cfg: SwarmConfig, me: AgentConfig, state_dir: Path) -> Any:
                          require_signed_telemetry=cfg.mavlink.require_signed_telemetry)
 
 
-def bus_config(cfg: SwarmConfig, me: AgentConfig) -> Any:
-    """Agent ``me``'s :class:`~swarm_service.bus.BusConfig` from ``[zenoh]`` (and its own
-    ``zenoh_listen`` / ``zenoh_connect``): mode, endpoints, lease, user/password, TLS or
-    mTLS, and the per-agent ACL.  ``{id}`` in a path is this agent's id."""
-    from swarm_service.bus import (
-        BusConfig,
-        Mode,
-        TlsConfig,
-        UserPasswordAuth,
-        agent_acl,
-        parse_endpoints,
-    )
-
-    z = cfg.zenoh
-    listen = me.zenoh_listen or z.listen
-    connect = me.zenoh_connect or z.connect
-    auth = None
-    pw = z.path(z.user_password_file, me.id)
-    if pw is not None:
-        dictionary = z.path(z.user_password_dictionary, me.id)
-        auth = UserPasswordAuth(me.id, Path(pw), Path(dictionary) if dictionary else None)
-    tls = None
-    ca = z.path(z.tls_root_ca, me.id)
-    if ca is not None:
-        cert, key = z.path(z.tls_cert, me.id), z.path(z.tls_key, me.id)
-        tls = TlsConfig(Path(ca), Path(cert) if cert else None, Path(key) if key else None,
-                        mtls=z.tls_mtls, verify_name_on_connect=z.tls_verify_name)
-    acl = (agent_acl(cfg.name, [a.id for a in cfg.agents], z.acl_operators,
-                     usernames=auth is not None, cert_common_names=z.tls_mtls)
-           if z.acl else None)
-    return BusConfig(mode=Mode(z.mode), connect=tuple(parse_endpoints(list(connect))),
-                     listen=tuple(parse_endpoints(list(listen))) if listen else None,
-                     multicast_scouting=z.multicast_scouting,
-                     gossip_scouting=z.gossip_scouting, lease_s=z.lease_s,
-                     reconnect_max_s=z.reconnect_max_s, auth=auth, tls=tls,
-                     access_control=acl)
-
-
-def read_autopilot_limits(link: VehiclePort, hb: FlightHeartbeat, cfg: SwarmConfig,
+def read_autopilot_limits(link: VehiclePort, cfg: SwarmConfig,
                           me: AgentConfig, write: Callable[..., None],
                           progress: Progress) -> tuple[Any, VerticalEnvelope]:
     """Read what the autopilot enforces on a vertical acceleration target
-    (:mod:`swarm_service.mavlink.limits`), build the envelope every command passes
+    (the link's autopilot profile), build the envelope every command passes
     through from it and the config, and say once what could not be read or is unsafe:
     GUID_TIMEOUT / COM_OF_LOSS_T above 1 s, an autopilot fence below our ceiling, a GCS
     failsafe that does not count our HEARTBEAT.  Returns (the limits, the envelope)."""
-    from swarm_service.mavlink.limits import read_limits
-
     lim = cfg.limits
-    ap = read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2),
-                     bool(hb.is_px4))
+    ap = link.profile.read_limits(lambda n: link.read_param(n, timeout_s=0.5, attempts=2))
     write("autopilot_limits", source=ap.source, jerk_mps3=ap.jerk_mps3,
                    accel_up_mps2=ap.accel_up_mps2, accel_down_mps2=ap.accel_down_mps2,
                    climb_max_mps=ap.climb_max_mps, descent_max_mps=ap.descent_max_mps,
@@ -134,7 +93,7 @@ def read_autopilot_limits(link: VehiclePort, hb: FlightHeartbeat, cfg: SwarmConf
                       f"read; flying on conservative ones (jerk {ap.jerk_mps3:g} m/s³, "
                       f"±{ap.accel_up_mps2:g} m/s², climb {ap.climb_max_mps:g} / descent "
                       f"{ap.descent_max_mps:g} m/s)")
-    name = "COM_OF_LOSS_T" if hb.is_px4 else "GUID_TIMEOUT"
+    name = link.profile.setpoint_timeout_param
     v = ap.setpoint_timeout_s
     write("autopilot_param", name=name, value=v)
     if v is not None and v > 1.0:
@@ -238,12 +197,10 @@ class Agent:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
 
-    def _bus_config(self) -> Any:
-        return bus_config(self.cfg, self.me)
-
     def run(self) -> int:
         """Fly until stopped.  Returns the process exit status."""
         from swarm_service.bus import AgentBus
+        from swarm_service.bus.settings import bus_config_for
         from swarm_service.mavlink.link import VehicleLink
         from swarm_service.mavlink.setpoints import AccelLimits
 
@@ -255,7 +212,7 @@ class Agent:
                        K_star=self.builder.model.K_star.ravel().tolist())
         members = [a.id for a in cfg.agents]
         signing = signing_config(cfg, me, self.state_dir)  # a bad key file: error before flying
-        with AgentBus(self._bus_config(), swarm=cfg.name, agent_id=me.id,
+        with AgentBus(bus_config_for(cfg, me.id), swarm=cfg.name, agent_id=me.id,
                       state_sources=state_sources(cfg, me.id),
                       members=members) as bus:
             self.progress(f"{me.id}: zenoh session open, liveliness token declared")
@@ -273,13 +230,13 @@ class Agent:
                 link.connect(cfg.timing.connect_timeout_s)
                 hb = link.wait_heartbeat(me.sysid, cfg.timing.connect_timeout_s)
                 self.progress(f"{me.id}: autopilot sysid {me.sysid} "
-                              f"({'PX4' if hb.is_px4 else 'ArduPilot'}), mode {hb.mode_name}")
+                              f"({link.profile.label}), mode {hb.mode_name}")
                 ver = link.request_capabilities(2.0)
                 if ver is not None:
                     self.log.write("autopilot", version=ver.flight_sw_version_text,
                                    capabilities=list(ver.capability_names))
                 self.ap_limits, self.envelope = read_autopilot_limits(
-                    link, hb, cfg, me, self.log.write, self.progress)
+                    link, cfg, me, self.log.write, self.progress)
                 pos_hz = min(50.0, max(25.0, 2.0 / cfg.timing.period_s))
                 from swarm_service.mavlink.telemetry import (
                     MSG_ID_ATTITUDE,
@@ -435,7 +392,6 @@ class Agent:
         self._learner = w.results(out.poll_learner_t_s)
 
     def _publish(self, out: TickOutputs, bus: SwarmPort) -> None:
-        from swarm_service.bus import GainEvent as BusGainEvent
         from swarm_service.bus import Role, State
 
         try:
@@ -446,11 +402,9 @@ class Agent:
         except SwarmError as e:
             self.health.events.append(f"state not published: {e}")
         for ev in out.gain_events:
-            self.log.write("gain", **ev.__dict__)
+            self.log.write("gain", **ev.run_log_fields())
             try:
-                bus.publish_gain_event(BusGainEvent(ev.accepted, ev.reason, tuple(ev.old_K),
-                                                    tuple(ev.new_K), tuple(ev.theta),
-                                                    tuple(ev.diag_P), ev.elapsed_ms / 1e3))
+                bus.publish_gain_event(ev)
             except SwarmError as e:
                 self.health.events.append(f"gain event not published: {e}")
 

@@ -153,6 +153,7 @@ class FlightBuilder:
                                       exogenous=isinstance(learner, LstdQLearner)
                                       and learner.n_exo > 0, envelope=envelope,
                                       max_error_m=MAX_ERROR_M)
+        follower.K_safe = initial_gain(pr, cfg)  # the large-signal gain (scheduling)
         if learner is not None and model.lag_source == "initial" and pr.A.shape[0] == 3:
             from swarm_service.control.lag_id import LagIdentifier
 

@@ -383,7 +383,7 @@ class Tick:
         fc = self.follower
         for ev in res.events:
             if ev.accepted and fc is not None:
-                fc.set_gain(np.array(ev.new_K))
+                fc.set_gain(np.array(ev.k_new))
             self.gain_events["accepted" if ev.accepted else "rejected"] += 1
             if ev.accepted:
                 self.last_update_t = inp.now_s
@@ -445,7 +445,9 @@ class Tick:
             return {}
         return {"envelope_clamps": {k: v for k, v in shaper.counts.items() if v},
                 "envelope_episodes": {k: v for k, v in shaper.episodes.items() if v},
-                "formation_clamps": self.follower.formation_clamps if self.follower else 0}
+                "formation_clamps": self.follower.formation_clamps if self.follower else 0,
+                "large_signal_episodes": (self.follower.large_signal_episodes
+                                          if self.follower else 0)}
 
     def vehicle_fields(self) -> dict[str, float]:
         """The filter's view of the vehicle: input gain and disturbance estimate."""

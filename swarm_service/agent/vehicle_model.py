@@ -17,13 +17,9 @@ from typing import Any
 import numpy as np
 
 from swarm_service.agent.controller import FollowerController, FollowerOutput, VerticalState
-from swarm_service.agent.design import (
-    build_plant_monitor,
-    build_problem,
-    model_with_input_gain,
-    nominal_lag_s,
-)
+from swarm_service.agent.design import build_plant_monitor
 from swarm_service.agent.learning import Freeze, LearnerCommand, Rebase, Relearn
+from swarm_service.agent.problem import build_problem, model_with_input_gain, nominal_lag_s
 from swarm_service.config import SwarmConfig
 from swarm_service.control.guard import GuardLimits
 from swarm_service.control.lag_id import LagIdentifier

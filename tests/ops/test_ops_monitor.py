@@ -16,16 +16,14 @@ from hypothesis import strategies as st
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
+from swarm_service.bus.telemetry import parse_telemetry
 from swarm_service.errors import ConfigError
 from swarm_service.ops import monitor
+from swarm_service.ops.fleet import AgentRow, MonotonicTotal, SwarmModel
 from swarm_service.ops.metrics import SwarmMetrics, exported_names
 from swarm_service.ops.monitor import (
     COLUMNS,
-    AgentRow,
-    MonotonicTotal,
-    SwarmModel,
     parse_host_port,
-    parse_telemetry,
     render_table,
     resolve_options,
     telemetry_line,
@@ -464,3 +462,12 @@ def test_monitor_shows_a_learner_error_and_the_disk_errors_of_an_agent() -> None
     assert cells["f2"][titles.index("FAILSAFE")] == "NOMINAL"
     coloured = render_table(list(m.rows.values()), now=100.1, colour=True)
     assert "\x1b[31mLEARN_ERR" in coloured and "\x1b[33m      42" in coloured
+
+
+def test_metrics_and_monitor_share_the_row_model_without_importing_each_other() -> None:
+    import ast
+
+    for name, other in (("metrics", "monitor"), ("fleet", "monitor"), ("fleet", "metrics")):
+        tree = ast.parse((ROOT / "swarm_service" / "ops" / f"{name}.py").read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert f"swarm_service.ops.{other}" not in imported, (name, other)

@@ -344,8 +344,8 @@ def test_an_envelope_episode_is_reported_once_with_its_limits(tmp_path):
 
 
 def event(accepted: bool, K: list[float], reason: str = "accepted") -> GainEvent:
-    return GainEvent(t_s=1.0, accepted=accepted, reason=reason, old_K=K, new_K=K,
-                     theta=[0.0], diag_P=[1.0], elapsed_ms=1.0, samples=10)
+    return GainEvent(accepted=accepted, reason=reason, k_old=tuple(K), k_new=tuple(K),
+                     theta=(0.0,), p_diag=(1.0,), compute_time_s=1e-3, t_s=1.0, samples=10)
 
 
 def test_an_accepted_gain_is_flown_counted_and_handed_on(tmp_path):
