@@ -41,7 +41,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -120,6 +120,45 @@ class Notice:
     """"gain_save_failed" or "gain_saved"."""
     message: str
     fields: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Freeze:
+    """Stop learning now (:meth:`LearnerWorker.freeze`)."""
+
+    why: str
+    t_s: float
+
+
+@dataclass(frozen=True)
+class Relearn:
+    """Unfreeze with a fresh critic (:meth:`LearnerWorker.relearn`)."""
+
+    centre: Array | None
+
+
+@dataclass(frozen=True)
+class Rebase:
+    """Judge candidates against another model (:meth:`LearnerWorker.rebase`)."""
+
+    Ad: Array
+    Bd: Array
+    limits: GuardLimits
+    reference_P: Array | None
+
+
+LearnerCommand = Freeze | Relearn | Rebase
+"""What the pure tick asks of the learner worker; the shell performs it."""
+
+
+@dataclass(frozen=True)
+class LearnerResults:
+    """What the learner worker said at the end of the previous tick (the tick's input)."""
+
+    events: tuple[GainEvent, ...] = ()
+    notices: tuple[Notice, ...] = ()
+    counters: LearnerCounters = field(default_factory=lambda: LearnerCounters())
+    snapshot: dict[str, Any] = field(default_factory=dict)
 
 
 class LearnerWorker:
@@ -313,59 +352,75 @@ class LearnerWorker:
                 r = self._out.get_nowait()
             except queue.Empty:
                 break
-            cn = self.counters
-            cn.steps += 1
-            late = r.elapsed_s > self.deadline_s
-            if late:
-                cn.deadline_misses += 1
-            c = r.candidate
-            if c is None or cn.frozen:
-                continue  # nothing proposed, or finished after a freeze: not applied
-            reason: str | None = "late" if late else r.reason
-            old = self.K
-            if self._p_diverged(c.P):
-                finite = bool(np.all(np.isfinite(c.P)))
-                if reason is None:
-                    reason = "trust_region" if finite else "non_finite"
-                cn.p_diverged_in_row += 1
-                if cn.p_diverged_in_row >= self.p_diverged_after or not finite:
-                    self._freeze("p_diverged", now_s)  # a non-finite critic is broken now
-            else:
-                cn.p_diverged_in_row = 0
-            if reason is None:
-                self.K = np.array(c.K)
-                cn.accepted += 1
-                cn.consecutive_rejections = 0
-                cn.critic_rejections = 0
-                cn.relearns = 0
-            else:
-                cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
-                cn.consecutive_rejections += 1
-                cn.critic_rejections += 1
-                if cn.consecutive_rejections >= self.max_rej:
-                    self._freeze("rejections", now_s)
-            self._decisions.put((c, reason is None, None))
-            if (reason is not None and not cn.frozen and self.restart_after_rejections
-                    and cn.critic_rejections >= self.restart_after_rejections
-                    and cn.relearns < self.max_relearns
-                    and hasattr(self.learner, "reset")):
-                # a critic that has proposed nothing usable for this long is biased (its
-                # early data were a transient: take-off, the first approach to formation);
-                # start afresh from today's data, flying on the same gain meanwhile
-                self._decisions.put((None, False, None))
-                cn.relearns += 1
-                cn.relearns_total += 1
-                cn.critic_restarts += 1
-                cn.critic_rejections = 0
-                cn.p_diverged_in_row = 0
-            events.append(GainEvent(
-                accepted=reason is None, reason=reason or "accepted",
-                k_old=tuple(float(v) for v in old.ravel()),
-                k_new=tuple(float(v) for v in c.K.ravel()),
-                theta=tuple(float(v) for v in c.theta),
-                p_diag=tuple(float(v) for v in np.diag(c.P)),
-                compute_time_s=r.elapsed_s, t_s=now_s, samples=c.samples))
+            ev = self._judge(r, now_s)
+            if ev is not None:
+                events.append(ev)
         return events
+
+    def _judge(self, r: StepResult, now_s: float) -> GainEvent | None:
+        """Decide on one finished step: its gain event, or None (nothing to decide)."""
+        cn = self.counters
+        cn.steps += 1
+        late = r.elapsed_s > self.deadline_s
+        if late:
+            cn.deadline_misses += 1
+        c = r.candidate
+        if c is None or cn.frozen:
+            return None  # nothing proposed, or finished after a freeze: not applied
+        reason = self._reason(c, "late" if late else r.reason, now_s)
+        old = self.K
+        if reason is None:
+            self.K = np.array(c.K)
+            cn.accepted += 1
+            cn.consecutive_rejections = 0
+            cn.critic_rejections = 0
+            cn.relearns = 0
+        else:
+            cn.rejected[reason] = cn.rejected.get(reason, 0) + 1
+            cn.consecutive_rejections += 1
+            cn.critic_rejections += 1
+            if cn.consecutive_rejections >= self.max_rej:
+                self._freeze("rejections", now_s)
+        self._decisions.put((c, reason is None, None))
+        if reason is not None:
+            self._maybe_restart_critic()
+        return GainEvent(
+            accepted=reason is None, reason=reason or "accepted",
+            k_old=tuple(float(v) for v in old.ravel()),
+            k_new=tuple(float(v) for v in c.K.ravel()),
+            theta=tuple(float(v) for v in c.theta),
+            p_diag=tuple(float(v) for v in np.diag(c.P)),
+            compute_time_s=r.elapsed_s, t_s=now_s, samples=c.samples)
+
+    def _reason(self, c: Candidate, reason: str | None, now_s: float) -> str | None:
+        """Why ``c`` is rejected (None: accepted), with the critic's divergence judged."""
+        cn = self.counters
+        if self._p_diverged(c.P):
+            finite = bool(np.all(np.isfinite(c.P)))
+            if reason is None:
+                reason = "trust_region" if finite else "non_finite"
+            cn.p_diverged_in_row += 1
+            if cn.p_diverged_in_row >= self.p_diverged_after or not finite:
+                self._freeze("p_diverged", now_s)  # a non-finite critic is broken now
+        else:
+            cn.p_diverged_in_row = 0
+        return reason
+
+    def _maybe_restart_critic(self) -> None:
+        cn = self.counters
+        if (not cn.frozen and self.restart_after_rejections
+                and cn.critic_rejections >= self.restart_after_rejections
+                and cn.relearns < self.max_relearns
+                and hasattr(self.learner, "reset")):
+            # a critic that has proposed nothing usable for this long is biased (its
+            # early data were a transient: take-off, the first approach to formation);
+            # start afresh from today's data, flying on the same gain meanwhile
+            self._decisions.put((None, False, None))
+            cn.relearns += 1
+            cn.relearns_total += 1
+            cn.critic_restarts += 1
+            cn.critic_rejections = 0
+            cn.p_diverged_in_row = 0
 
     def _p_diverged(self, P: Array) -> bool:
         if not np.all(np.isfinite(P)):
@@ -427,6 +482,23 @@ class LearnerWorker:
         """Judge candidates against another model from now on (an identified vehicle)."""
         self._guard = (np.array(Ad), np.array(Bd), limits)
         self.reference_P = None if reference_P is None else np.array(reference_P)
+
+    def apply(self, cmd: LearnerCommand) -> None:
+        """Perform one of the tick's commands."""
+        if isinstance(cmd, Freeze):
+            self.freeze(cmd.why, cmd.t_s)
+        elif isinstance(cmd, Relearn):
+            self.relearn(cmd.centre)
+        else:
+            self.rebase(cmd.Ad, cmd.Bd, cmd.limits, cmd.reference_P)
+
+    def results(self, now_s: float) -> LearnerResults:
+        """:meth:`poll` and everything the tick reads of the worker, as one value."""
+        events = self.poll(now_s)
+        notices = self.take_notices()
+        cn = self.counters
+        return LearnerResults(tuple(events), tuple(notices),
+                              replace(cn, rejected=dict(cn.rejected)), self.snapshot())
 
     def snapshot(self) -> dict[str, Any]:
         cn = self.counters
