@@ -188,9 +188,11 @@ def test_an_agent_on_a_read_only_state_dir_flies_learns_and_saves_when_it_can(
     assert g is not None and g.source == "gain.json"
     sw.f1.send_signal(signal.SIGTERM)
     assert sw.f1.wait(90) == 0, sw.f1_said()[-3000:]
-    final_K = [r for r in read_records(sw.f1_log) if r["type"] == "gain" and r["accepted"]]
+    # the gain in use at the end is the last accepted one (its "gain" record may have been
+    # written while the log was read-only, i.e. dropped and counted): the store holds it
+    flown = [r for r in read_records(sw.f1_log) if r["type"] == "telemetry"][-1]["K"]
     stored = GainStore(sw.f1_state / "f1", "f1").load()
-    assert stored is not None and stored.payload["K"] == pytest.approx(final_K[-1]["new_K"])
+    assert stored is not None and stored.payload["K"] == pytest.approx(flown)
     mon.send_signal(signal.SIGINT)
     try:
         mon.wait(20)
