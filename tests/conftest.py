@@ -55,12 +55,14 @@ class SmallDisk:
 
 def _mount(d: Path, size_kib: int) -> None:
     if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a small tmpfs needs root and mount(8)")
+        pytest.skip("a real full disk needs a small tmpfs, i.e. root and mount(8); the same "
+                    "fault is still tested with an injected OSError (the _injected twins)")
     d.mkdir(parents=True)
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k,mode=0755", "tmpfs",
                         str(d)], capture_output=True, timeout=30)
     if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.decode(errors='replace').strip()}); "
+                    "the same fault is still tested with an injected OSError (the _injected twins)")
 
 
 def _unmount(d: Path) -> None:

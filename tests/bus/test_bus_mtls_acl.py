@@ -34,7 +34,10 @@ from swarm_service.bus.session import to_zenoh_config
 
 from .conftest import free_port  # type: ignore[import-not-found]
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+pytestmark = pytest.mark.skipif(
+    shutil.which("openssl") is None,
+    reason="makes its throwaway CA and certificates with the openssl CLI, which is missing; the "
+           "ACL builder's cert_common_names output is still checked by test_deploy_configs.py")
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 MEMBERS = ("leader", "f1", "f2")
 TIMEOUT_S = 10.0
