@@ -309,8 +309,9 @@ class FollowerController:
         down to the ground, after a neighbour's restart); ``K0`` is stabilising for large and
         small errors under that limit (tests/unit/test_agent_envelope.py).  So: ``K0`` while
         the command runs into the limits or the governor acts, the learned gain once it has
-        been calm for ``LARGE_SIGNAL_CALM_TICKS``; each switch bumpless (the integrator is
-        shifted so that ``u`` is continuous)."""
+        been calm for ``LARGE_SIGNAL_CALM_TICKS``.  The integrator is not shifted at a switch
+        (shifting it to keep ``u`` continuous across gains this different wound the loop up,
+        measured); the shaper's jerk limit keeps the command continuous instead."""
         if self.K_safe is None:
             return
         big = governed or self._clamp_run >= self.LARGE_SIGNAL_ENTER_TICKS
@@ -319,19 +320,12 @@ class FollowerController:
             if not self.large_signal:
                 self.large_signal = True
                 self.large_signal_episodes += 1
-                self._retarget(self.K, self.K_safe, dx)
             return
         if self.large_signal:
             small = abs(float(dx[1])) < 0.5 * self.max_error_m and self._clamp_run == 0
             self._calm_run = self._calm_run + 1 if small else 0
             if self._calm_run >= self.LARGE_SIGNAL_CALM_TICKS:
                 self.large_signal = False
-                self._retarget(self.K_safe, self.K, dx)
-
-    def _retarget(self, K_from: Array, K_to: Array, dx: Array) -> None:
-        """Nothing to move: the command stays continuous through the jerk limit of the
-        shaper (an integrator shifted to make ``u`` continuous across gains this different
-        was measured to wind the loop up)."""
 
     def formation_point(self, zeta: Array) -> Array:
         """``x* = (ζ_2, ζ_1 + d[, 0])``: climb rate, altitude (and acceleration) of the

@@ -44,7 +44,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Protocol
+
+from swarm_service.agent.ports import StateBody as StateLike
 
 
 class Reason(StrEnum):
@@ -58,21 +59,6 @@ class Reason(StrEnum):
     INCONSISTENT = "inconsistent"
     JUMP_SENDER = "jump_sender"
     JUMP_ESTIMATE = "jump_estimate"
-
-
-class StateLike(Protocol):
-    """The fields of a bus ``State`` that are checked (duck-typed: no bus import here)."""
-
-    @property
-    def role(self) -> str: ...
-    @property
-    def zeta(self) -> tuple[float, ...]: ...
-    @property
-    def hops_to_leader(self) -> int | None: ...
-    @property
-    def altitude_m(self) -> float: ...
-    @property
-    def vz_mps(self) -> float: ...
 
 
 @dataclass(frozen=True)

@@ -83,7 +83,10 @@ class FlightBuilder:
                 lp.low_m, lp.high_m, lp.period_s, lp.kp_per_s2, lp.kv_per_s, lim.accel_up_mps2,
                 lim.accel_down_mps2, envelope=envelope)), None
         model = self.model
-        K0 = initial_gain(model.pr, cfg) if cfg.learner.kind != "fixed" else model.K_star
+        # K0 is designed on the slowest lag, not on model.pr's: one DARE serves as the first
+        # gain and as the large-signal gain of the scheduling
+        self._k0 = initial_gain(model.pr, cfg)
+        K0 = self._k0 if cfg.learner.kind != "fixed" else model.K_star
         learner = make_learner(cfg, model.pr, K0)
         K0 = self._resume(learner, K0)
         follower = self._follower(learner, K0, envelope)
@@ -153,7 +156,7 @@ class FlightBuilder:
                                       exogenous=isinstance(learner, LstdQLearner)
                                       and learner.n_exo > 0, envelope=envelope,
                                       max_error_m=MAX_ERROR_M)
-        follower.K_safe = initial_gain(pr, cfg)  # the large-signal gain (scheduling)
+        follower.K_safe = self._k0  # the large-signal gain (scheduling)
         if learner is not None and model.lag_source == "initial" and pr.A.shape[0] == 3:
             from swarm_service.control.lag_id import LagIdentifier
 
