@@ -110,3 +110,57 @@ def procs() -> Iterator[Procs]:
 
 SWARM = [sys.executable, "-m", "swarm_service.cli"]
 MOCK = [sys.executable, "-m", "sitl_mock"]
+
+
+class LeaderForger:
+    """An adversary's own zenoh session (no credentials) that publishes states under the
+    leader's name: the leader's true state as last seen on the bus, shifted by the lies asked
+    for, with sequence numbers above the leader's.  A context manager: waits until someone
+    subscribes and the leader has been seen, closes its sessions on exit."""
+
+    def __init__(self, zenoh_ports: list[int], members: list[str], swarm: str = "t") -> None:
+        from swarm_service.bus import BusConfig, parse_endpoints
+
+        self._eps = tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zenoh_ports]))
+        self._cfg = BusConfig(connect=self._eps, listen=())
+        self._members, self._swarm = members, swarm
+        self._seq = 0
+
+    def __enter__(self) -> LeaderForger:
+        import zenoh
+
+        from swarm_service.bus import SwarmWatcher
+        from swarm_service.bus.session import to_zenoh_config
+
+        self._session = zenoh.open(to_zenoh_config(self._cfg))
+        self._eye = SwarmWatcher(self._cfg, swarm=self._swarm, members=self._members)
+        self._eye.__enter__()
+        self._pub = self._session.declare_publisher(f"swarm/{self._swarm}/leader/state")
+        t_end = time.monotonic() + 10
+        while not (self._pub.matching_status.matching and self._eye.latest_state("leader")):
+            assert time.monotonic() < t_end, "the forger found no subscriber"
+            time.sleep(0.05)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self._eye.__exit__(None, None, None)
+        finally:
+            self._session.close()
+
+    def forge(self, seconds: float, zeta_lie_m: float, altitude_lie_m: float) -> int:
+        """Publish at 20 Hz for ``seconds``; returns how many forged states were sent."""
+        from swarm_service.bus import Role, State, encode
+
+        sent, t_stop = 0, time.time() + seconds
+        while time.time() < t_stop:
+            got = self._eye.latest_state("leader")
+            assert got is not None
+            true = got[0]
+            self._seq = max(self._seq, true.seq + 10**9) + 1  # above the leader's numbers
+            alt, vz = true.body.altitude_m, true.body.vz_mps
+            lie = State(Role.LEADER, (alt + zeta_lie_m, vz), 0, alt + altitude_lie_m, vz)
+            self._pub.put(encode(lie, sender="leader", seq=self._seq, sent_at_s=time.time()))
+            sent += 1
+            time.sleep(0.05)
+        return sent

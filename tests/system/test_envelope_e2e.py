@@ -18,7 +18,15 @@ import pytest
 
 from swarm_service.agent.runlog import read_records
 
-from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_config
+from .conftest import (
+    MOCK,
+    SWARM,
+    LeaderForger,
+    Procs,
+    free_port_block,
+    free_ports,
+    write_config,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
@@ -32,11 +40,6 @@ def _telemetry(path: Path) -> list[dict]:
 
 def test_a_follower_never_flies_through_the_ceiling_whatever_the_leader_says(
         tmp_path: Path, procs: Procs) -> None:
-    import zenoh
-
-    from swarm_service.bus import BusConfig, Role, State, SwarmWatcher, encode, parse_endpoints
-    from swarm_service.bus.session import to_zenoh_config
-
     base = free_port_block(2)
     zp = free_ports(2)
     cfg = write_config(tmp_path / "swarm.toml", base, zp, n_followers=1,
@@ -54,29 +57,9 @@ def test_a_follower_never_flies_through_the_ceiling_whatever_the_leader_says(
         assert time.monotonic() < deadline, "agents did not get airborne"
         time.sleep(0.5)
 
-    eps = tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zp]))
-    forger = zenoh.open(to_zenoh_config(BusConfig(connect=eps, listen=())))
-    try:
-        with SwarmWatcher(BusConfig(connect=eps, listen=()), swarm="t",
-                          members=["leader", "f1"]) as eye:
-            pub = forger.declare_publisher("swarm/t/leader/state")
-            t_end = time.monotonic() + 10
-            while not (pub.matching_status.matching and eye.latest_state("leader")):
-                assert time.monotonic() < t_end, "the forger found no subscriber"
-                time.sleep(0.05)
-            t0 = time.time()
-            seq = 0
-            while time.time() < t0 + 6.0:
-                got = eye.latest_state("leader")
-                assert got is not None
-                true = got[0]
-                seq = max(seq, true.seq + 10**9) + 1
-                alt, vz = true.body.altitude_m, true.body.vz_mps
-                lie = State(Role.LEADER, (alt + LIE_M, vz), 0, alt + LIE_M, vz)
-                pub.put(encode(lie, sender="leader", seq=seq, sent_at_s=time.time()))
-                time.sleep(0.05)
-    finally:
-        forger.close()
+    with LeaderForger(zp, ["leader", "f1"]) as forger:
+        t0 = time.time()
+        forger.forge(6.0, LIE_M, LIE_M)  # altitude and zeta agree: plausible
     t_stop = time.monotonic() + 60
     while not ((tel := _telemetry(tmp_path / "f1.jsonl")) and tel[-1]["t"] >= t0 + 12.0):
         assert time.monotonic() < t_stop and agents["f1"].poll() is None

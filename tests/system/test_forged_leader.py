@@ -19,7 +19,15 @@ import pytest
 
 from swarm_service.agent.runlog import read_records
 
-from .conftest import MOCK, SWARM, Procs, free_port_block, free_ports, write_config
+from .conftest import (
+    MOCK,
+    SWARM,
+    LeaderForger,
+    Procs,
+    free_port_block,
+    free_ports,
+    write_config,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.multiproc]
 
@@ -34,11 +42,6 @@ def _telemetry(path: Path) -> list[dict]:
 def test_forged_leader_states_move_no_follower_and_its_formation_error_stays_true(
     tmp_path: Path, procs: Procs
 ) -> None:
-    import zenoh
-
-    from swarm_service.bus import BusConfig, Role, State, SwarmWatcher, encode, parse_endpoints
-    from swarm_service.bus.session import to_zenoh_config
-
     base = free_port_block(2)
     zp = free_ports(2)
     cfg = write_config(tmp_path / "swarm.toml", base, zp, n_followers=1)
@@ -59,9 +62,6 @@ def test_forged_leader_states_move_no_follower_and_its_formation_error_stays_tru
         assert time.monotonic() < deadline, "agents did not get airborne"
         time.sleep(0.5)
 
-    eps = tuple(parse_endpoints([f"tcp/127.0.0.1:{p}" for p in zp]))
-    forger = zenoh.open(to_zenoh_config(BusConfig(connect=eps, listen=())))
-
     def fly_until(t_wall: float) -> None:
         t_stop = time.monotonic() + 60
         while not ((tel := _telemetry(tmp_path / "f1.jsonl")) and tel[-1]["t"] >= t_wall):
@@ -69,42 +69,16 @@ def test_forged_leader_states_move_no_follower_and_its_formation_error_stays_tru
             assert agents["f1"].poll() is None, (tmp_path / "f1.log").read_text()[-2000:]
             time.sleep(0.5)
 
-    try:
-        with SwarmWatcher(BusConfig(connect=eps, listen=()), swarm="t",
-                          members=["leader", "f1"]) as eye:
-            pub = forger.declare_publisher("swarm/t/leader/state")
-            t_end = time.monotonic() + 10
-            while not (pub.matching_status.matching and eye.latest_state("leader")):
-                assert time.monotonic() < t_end, "the forger found no subscriber"
-                time.sleep(0.05)
-
-            def forge(seconds: float, zeta_lie_m: float, altitude_lie_m: float) -> int:
-                sent, t_stop = 0, time.time() + seconds
-                seq = None
-                while time.time() < t_stop:
-                    got = eye.latest_state("leader")
-                    assert got is not None
-                    true = got[0]
-                    seq = max(seq or 0, true.seq + 10**9) + 1  # above the leader's numbers
-                    alt, vz = true.body.altitude_m, true.body.vz_mps
-                    lie = State(Role.LEADER, (alt + zeta_lie_m, vz), 0, alt + altitude_lie_m,
-                                vz)
-                    pub.put(encode(lie, sender="leader", seq=seq, sent_at_s=time.time()))
-                    sent += 1
-                    time.sleep(0.05)
-                return sent
-
-            # 1. the adversary's state: true altitude and climb rate, zeta 40 m above
-            t0 = time.time()
-            sent = forge(FORGE_S, LIE_M, 0.0)
-            t1 = time.time()
-            fly_until(t1 + 8.0)  # the quarantine (5 s) ends, the leader is followed again
-            # 2. a consistent state 100 m above the truth: what does telemetry report?
-            t2 = time.time()
-            forge(1.0, 100.0, 100.0)
-            t3 = time.time()
-    finally:
-        forger.close()
+    with LeaderForger(zp, ["leader", "f1"]) as forger:
+        # 1. the adversary's state: true altitude and climb rate, zeta 40 m above
+        t0 = time.time()
+        sent = forger.forge(FORGE_S, LIE_M, 0.0)
+        t1 = time.time()
+        fly_until(t1 + 8.0)  # the quarantine (5 s) ends, the leader is followed again
+        # 2. a consistent state 100 m above the truth: what does telemetry report?
+        t2 = time.time()
+        forger.forge(1.0, 100.0, 100.0)
+        t3 = time.time()
     fly_until(t3 + 3.0)
     f1_at_stop = _telemetry(tmp_path / "f1.jsonl")[-1]["t"]
     for p in agents.values():
