@@ -10,6 +10,7 @@ the vehicle is watched as a ground station would, over the mock's second MAVLink
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import time
@@ -179,11 +180,18 @@ def test_an_agent_on_a_read_only_state_dir_flies_learns_and_saves_when_it_can(
           f"{s['log_write_errors']}, learner_frozen = {s['learner_frozen']}")
 
     disk.read_only(False)
-    saved = sw.wait("the gain saved once writable", lambda: next(
-        (r for r in sw.f1_recs() if r["type"] == "gain_saved"), None), 30)
-    assert isinstance(saved, dict) and saved["save_errors"] >= 2
+    # the gain store and the run log retry on their own clocks (every 5 s each): the store may
+    # come back first, and then its "gain_saved" record is one of the records the still
+    # read-only log drops and counts (CI: the wait for that record timed out). What the operator
+    # sees is the agent's own line on stderr, and the log's gap record once it is written again.
+    said = sw.wait("the gain saved once writable", lambda: re.search(
+        r"the accepted gain is saved again \(after (\d+) failed saves", sw.f1_said()), 30)
+    assert isinstance(said, re.Match) and int(said.group(1)) >= 2
+    sw.wait("the run log written again", lambda: sw.f1_recs(), 30)
     recs = sw.f1_recs()
     assert recs[0]["type"] == "log_gap" and recs[0]["lost_records"] > 0
+    logged = [r for r in recs if r["type"] == "gain_saved"]
+    assert all(r["save_errors"] >= 2 for r in logged)
     g = GainStore(sw.f1_state / "f1", "f1").load()
     assert g is not None and g.source == "gain.json"
     sw.f1.send_signal(signal.SIGTERM)
