@@ -324,17 +324,23 @@ class LearnerWorker:
                         self._save()  # a clean stop: one more try
                     return
                 self._retry_save()
-                xi, u, xi_next, t_sub = item
-                if self.inject_delay_s > 0:
-                    self._sleep(self.inject_delay_s)
-                c = self.learner.observe(xi, u, xi_next)
-                reason: RejectReason | None = None
-                if c is not None:
-                    Ad, Bd, limits = self._guard
-                    reason = check_candidate(c.K, c.P, self.K, Ad, Bd, limits)
-                self._out.put(StepResult(c, reason, t_sub, self.clock()))
+                self._out.put(self.step(item))
         except BaseException as e:  # the tick freezes learning on it; the controller flies on
             self.error = e
+
+    def step(self, item: tuple[Array, Array, Array, float]) -> StepResult:
+        """One learner step on a submitted sample: observe it, and judge a candidate it
+        yields against the guard (what the worker thread does per sample; a simulation on
+        its own clock calls it in line)."""
+        xi, u, xi_next, t_sub = item
+        if self.inject_delay_s > 0:
+            self._sleep(self.inject_delay_s)
+        c = self.learner.observe(xi, u, xi_next)
+        reason: RejectReason | None = None
+        if c is not None:
+            Ad, Bd, limits = self._guard
+            reason = check_candidate(c.K, c.P, self.K, Ad, Bd, limits)
+        return StepResult(c, reason, t_sub, self.clock())
 
     def poll(self, now_s: float) -> list[GainEvent]:
         """Collect finished steps; returns the gain events (accepted/rejected) they produced.
@@ -508,3 +514,26 @@ class LearnerWorker:
                 "critic_restarts": cn.critic_restarts,
                 "frozen_reason": cn.frozen_reason, "relearns": cn.relearns_total,
                 "saves": cn.saves, "save_errors": cn.save_errors, "error": cn.error}
+
+
+class InlineLearnerWorker(LearnerWorker):
+    """The same worker with its steps run in line by :meth:`submit` (no thread): for a
+    simulation on its own clock, where the learner's compute time is the clock's, and a
+    result is polled by the tick after the one that submitted it, as with the thread."""
+
+    def __enter__(self) -> LearnerWorker:
+        return self
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        if self.counters.save_pending:
+            self._save()
+
+    def submit(self, xi: Array, u: Array, xi_next: Array) -> None:
+        if self.counters.frozen:
+            return
+        try:
+            self._apply_decisions()
+            self._retry_save()
+            self._out.put(self.step((xi, u, xi_next, self.clock())))
+        except Exception as e:  # as in the thread: the tick freezes learning on it
+            self.error = e

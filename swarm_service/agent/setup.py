@@ -59,8 +59,12 @@ class FlightBuilder:
     """Builds one agent's :class:`Tick` (and its learner worker) from the config."""
 
     def __init__(self, cfg: SwarmConfig, me: AgentConfig, store: GainStore, clock: Clock,
-                 say: Say, write: Write) -> None:
+                 say: Say, write: Write,
+                 worker_class: type[LearnerWorker] = LearnerWorker) -> None:
+        """``worker_class``: :class:`LearnerWorker` (a thread) or, on a simulated clock,
+        :class:`~swarm_service.agent.learning.InlineLearnerWorker`."""
         self.cfg, self.me, self.store, self.clock = cfg, me, store, clock
+        self.worker_class = worker_class
         self.say, self.write = say, write
         self.model = VehicleModel(cfg, me.id)
         self.resumed_from: str | None = None
@@ -182,7 +186,7 @@ class FlightBuilder:
                                     "actuator_lag_s": model.lag_s}
             self.store.save(payload)
 
-        worker = LearnerWorker(
+        worker = self.worker_class(
             learner, Ad, Bd, model.guard_limits(), lc.deadline_s or 0.5 * cfg.timing.period_s,
             self.clock, lc.max_consecutive_rejections, lc.inject_delay_ms / 1e3,
             on_accepted=persist, reference_P=model.P_star, p_trust_region=lc.p_trust_region,
