@@ -29,7 +29,7 @@ import ipaddress
 import json
 import re
 import stat
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -191,56 +191,114 @@ class BusConfig:
         return ()
 
 
-def validate_bus_config(cfg: BusConfig) -> None:
-    """Raise :class:`ConfigError` naming the first bad field of ``cfg``."""
+def _check_mode(cfg: BusConfig) -> str | None:
     if not isinstance(cfg.mode, Mode):
-        raise ConfigError(f"bus mode must be one of peer, client, router, got {cfg.mode!r}")
+        return f"bus mode must be one of peer, client, router, got {cfg.mode!r}"
+    return None
+
+
+def _check_endpoint_types(cfg: BusConfig) -> str | None:
+    # Endpoints are parsed once, at the edge; a string here would be sniffed later.
     for name in ("connect", "listen"):
         eps = getattr(cfg, name)
         if eps is None:
             continue
         if not isinstance(eps, tuple) or not all(isinstance(e, Endpoint) for e in eps):
-            raise ConfigError(f"bus {name} must be a tuple of Endpoint (use parse_endpoints)")
+            return f"bus {name} must be a tuple of Endpoint (use parse_endpoints)"
+    return None
+
+
+def _check_connect_ports(cfg: BusConfig) -> str | None:
     for ep in cfg.connect:
         if ep.port == 0:
-            raise ConfigError(f"bus connect endpoint {ep}: port 0 is only valid for listening")
+            return f"bus connect endpoint {ep}: port 0 is only valid for listening"
+    return None
+
+
+def _check_mode_endpoints(cfg: BusConfig) -> str | None:
+    """A client reaches the swarm only through a router it connects to; a router is only
+    reachable on what it listens on."""
     if cfg.mode is Mode.CLIENT and not cfg.connect:
-        raise ConfigError("bus mode client needs at least one connect endpoint (a router)")
+        return "bus mode client needs at least one connect endpoint (a router)"
     if cfg.mode is Mode.ROUTER and not cfg.effective_listen():
-        raise ConfigError("bus mode router needs at least one listen endpoint")
-    if cfg.lease_s is not None and not 0.1 <= cfg.lease_s <= 3600.0:
-        raise ConfigError(f"bus lease_s must be in [0.1, 3600] s, got {cfg.lease_s!r}")
-    if cfg.reconnect_max_s is not None and not 0.1 <= cfg.reconnect_max_s <= 600.0:
-        raise ConfigError(
-            f"bus reconnect_max_s must be in [0.1, 600] s, got {cfg.reconnect_max_s!r}"
-        )
-    if cfg.keep_alive_per_lease is not None and not 1 <= cfg.keep_alive_per_lease <= 100:
-        raise ConfigError(
-            f"bus keep_alive_per_lease must be in [1, 100], got {cfg.keep_alive_per_lease!r}"
-        )
-    uses_tls = any(e.protocol in (Protocol.TLS, Protocol.QUIC)
-                   for e in (*cfg.connect, *cfg.effective_listen()))  # fmt: skip
-    if uses_tls and cfg.tls is None:
-        raise ConfigError("bus endpoints use tls/quic but no [tls] settings are given")
-    if cfg.tls is not None:
-        t = cfg.tls
-        if (t.certificate_path is None) != (t.private_key_path is None):
-            raise ConfigError("bus tls certificate_path and private_key_path go together")
-        listens_tls = any(e.protocol in (Protocol.TLS, Protocol.QUIC)
-                          for e in cfg.effective_listen())  # fmt: skip
-        if (listens_tls or t.mtls) and t.certificate_path is None:
-            what = "mtls" if t.mtls else "listening on tls/quic"
-            raise ConfigError(f"bus tls: {what} needs certificate_path and private_key_path")
+        return "bus mode router needs at least one listen endpoint"
+    return None
+
+
+_LINK_TIMING_BOUNDS: tuple[tuple[str, float, float, str], ...] = (
+    ("lease_s", 0.1, 3600.0, " s"),
+    ("reconnect_max_s", 0.1, 600.0, " s"),
+    ("keep_alive_per_lease", 1, 100, ""),
+)
+"""(field, lowest, highest, unit) of the optional link timings; ``None`` keeps zenoh's."""
+
+
+def _check_link_timing(cfg: BusConfig) -> str | None:
+    for name, lo, hi, unit in _LINK_TIMING_BOUNDS:
+        value = getattr(cfg, name)
+        if value is not None and not lo <= value <= hi:
+            return f"bus {name} must be in [{lo:g}, {hi:g}]{unit}, got {value!r}"
+    return None
+
+
+def _uses_tls(endpoints: Iterable[Endpoint]) -> bool:
+    return any(e.protocol in (Protocol.TLS, Protocol.QUIC) for e in endpoints)
+
+
+def _check_tls(cfg: BusConfig) -> str | None:
+    """TLS settings are there when a link needs them, and a listener (or an mTLS client) has
+    the certificate and key it must present."""
+    if cfg.tls is None:
+        if _uses_tls((*cfg.connect, *cfg.effective_listen())):
+            return "bus endpoints use tls/quic but no [tls] settings are given"
+        return None
+    t = cfg.tls
+    if (t.certificate_path is None) != (t.private_key_path is None):
+        return "bus tls certificate_path and private_key_path go together"
+    if (_uses_tls(cfg.effective_listen()) or t.mtls) and t.certificate_path is None:
+        what = "mtls" if t.mtls else "listening on tls/quic"
+        return f"bus tls: {what} needs certificate_path and private_key_path"
+    return None
+
+
+def _check_auth(cfg: BusConfig) -> str | None:
     if cfg.auth is not None and not cfg.auth.user:
-        raise ConfigError("bus auth user is empty")
-    if cfg.access_control is not None:
-        if cfg.multicast_scouting:
-            raise ConfigError(
-                "bus access_control is set but multicast_scouting is on: a peer discovered by "
-                "multicast would bypass the ACL; turn multicast scouting off"
-            )
-        if not isinstance(cfg.access_control, Mapping):
-            raise ConfigError("bus access_control must be a mapping (zenoh ACL object)")
+        return "bus auth user is empty"
+    return None
+
+
+def _check_access_control(cfg: BusConfig) -> str | None:
+    if cfg.access_control is None:
+        return None
+    if cfg.multicast_scouting:
+        return ("bus access_control is set but multicast_scouting is on: a peer discovered by "
+                "multicast would bypass the ACL; turn multicast scouting off")
+    if not isinstance(cfg.access_control, Mapping):
+        return "bus access_control must be a mapping (zenoh ACL object)"
+    return None
+
+
+_BUS_CONFIG_CHECKS: tuple[Callable[[BusConfig], str | None], ...] = (
+    _check_mode,
+    _check_endpoint_types,
+    _check_connect_ports,
+    _check_mode_endpoints,
+    _check_link_timing,
+    _check_tls,
+    _check_auth,
+    _check_access_control,
+)
+"""One check per field or concern, in the order the fields are reported: later checks may
+rely on earlier ones (the endpoint checks on the mode and on endpoints being
+:class:`Endpoint`)."""
+
+
+def validate_bus_config(cfg: BusConfig) -> None:
+    """Raise :class:`ConfigError` naming the first bad field of ``cfg``."""
+    for check in _BUS_CONFIG_CHECKS:
+        problem = check(cfg)
+        if problem is not None:
+            raise ConfigError(problem)
 
 
 def check_private_file(path: Path, what: str) -> None:

@@ -129,6 +129,20 @@ def test_password_file_must_be_private_and_one_line(tmp_path: Path) -> None:
         ({"tls": TlsConfig(Path("ca"), mtls=True)}, "mtls needs certificate_path"),
         ({"multicast_scouting": True, "access_control": {"enabled": True}}, "bypass the ACL"),
         ({"connect": ("tcp/127.0.0.1:7447",)}, "tuple of Endpoint"),
+        ({"listen": [parse_endpoint("tcp/127.0.0.1:7447")]}, "bus listen must be a tuple"),
+        ({"mode": "peer"}, "bus mode must be one of"),
+        ({"lease_s": 4000.0}, "lease_s must be in [0.1, 3600] s, got 4000.0"),
+        ({"reconnect_max_s": 0.0}, "reconnect_max_s must be in [0.1, 600] s"),
+        ({"keep_alive_per_lease": 101}, "keep_alive_per_lease must be in [1, 100], got 101"),
+        ({"connect": (parse_endpoint("quic/127.0.0.1:7447"),)}, "no [tls] settings"),
+        ({"tls": TlsConfig(Path("ca"), certificate_path=Path("c"))}, "go together"),
+        ({"listen": (parse_endpoint("tls/127.0.0.1:7447"),), "tls": TlsConfig(Path("ca"))},
+         "listening on tls/quic needs certificate_path"),
+        ({"auth": UserPasswordAuth("", Path("pw"))}, "auth user is empty"),
+        ({"access_control": [("enabled", True)]}, "must be a mapping"),
+        # the first bad field is named: mode before endpoints before timing before TLS
+        ({"mode": Mode.CLIENT, "lease_s": 0.0}, "client needs at least one connect"),
+        ({"lease_s": 0.0, "reconnect_max_s": 0.0}, "lease_s"),
     ],
 )
 def test_bad_bus_configs_name_the_problem(kwargs: dict[str, object], fragment: str) -> None:
