@@ -121,58 +121,109 @@ def mock_true_gain(cfg_path: Path, mass_pct: float = 0.0) -> np.ndarray | None:
     return np.asarray(dare(*true.discrete, true.Qd, true.Rd).K)
 
 
+def _start_record(recs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The agent's first ``start`` record (role, K*, period), ``{}`` if it never started."""
+    return next((r for r in recs if r.get("type") == "start"), {})
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
+def formation_error_series(tel: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s, formation_error_m)`` of the telemetry records that carry an error (an agent
+    without a reference yet reports none)."""
+    valid = [r for r in tel if r.get("formation_error_m") is not None]
+    return (np.array([r["t_s"] for r in valid]),
+            np.array([r["formation_error_m"] for r in valid]))  # fmt: skip
+
+
+def leader_summary(aid: str, tel: list[dict[str, Any]]) -> dict[str, Any]:
+    """How well the leader tracked its altitude profile; ``{}`` before its first telemetry."""
+    if not tel:
+        return {}
+    _, err = formation_error_series(tel)
+    return {"id": aid, "tracking_rms_error_m": _rms(err), "flight_s": tel[-1]["t_s"]}
+
+
+def formation_section(t: np.ndarray, e: np.ndarray) -> dict[str, Any]:
+    """Time to formation and the RMS error from then on; a follower that never got there is
+    judged on the second half of its flight."""
+    tf = time_to_formation(t, e) if t.size else math.nan
+    after = e[t >= tf] if math.isfinite(tf) else e[t >= (t[-1] / 2 if t.size else 0)]
+    return {"formation_rms_error_m": _rms(after), "time_to_formation_s": tf}
+
+
+def gain_update_section(gains: list[dict[str, Any]]) -> dict[str, Any]:
+    """Accepted and rejected gain updates, the rejections counted by reason in the order the
+    reasons first occurred."""
+    rejected: dict[str, int] = {}
+    for g in gains:
+        if not g.get("accepted"):
+            rejected[g["reason"]] = rejected.get(g["reason"], 0) + 1
+    return {"gain_updates_accepted": sum(1 for g in gains if g.get("accepted")),
+            "gain_updates_rejected": sum(rejected.values()),
+            "rejected_by_reason": rejected}  # fmt: skip
+
+
+def deadline_section(last: dict[str, Any]) -> dict[str, Any]:
+    """The learner's deadline record as the last telemetry reported it."""
+    return {"deadline_misses": int(last.get("deadline_misses", 0)),
+            "learner_frozen": bool(last.get("learner_frozen", False))}  # fmt: skip
+
+
+def _relative_gain_error(K: np.ndarray, K_ref: np.ndarray) -> float:
+    """``|K - K_ref| / |K_ref|`` (Frobenius), both flattened."""
+    return float(np.linalg.norm(K - K_ref.ravel()) / np.linalg.norm(K_ref))
+
+
+def gain_error_section(K: np.ndarray, K_star: np.ndarray) -> dict[str, Any]:
+    """The flown gain against the nominal optimum ``K*`` the agent started from; NaN when
+    either is missing or their shapes differ."""
+    rel = _relative_gain_error(K, K_star) if K.size and K.size == K_star.size else math.nan
+    return {"gain_rel_err": rel, "final_K": K.tolist(), "K_star": K_star.tolist()}
+
+
+def true_model_section(K: np.ndarray, K_true: np.ndarray | None) -> dict[str, Any]:
+    """The flown gain against the Riccati gain of the vehicle the mock really is (only for a
+    run on the mock, see :func:`mock_true_gain`)."""
+    if K_true is None or K.size != K_true.size:
+        return {}
+    return {"gain_rel_err_true_model": _relative_gain_error(K, K_true),
+            "K_true_model": K_true.ravel().tolist()}  # fmt: skip
+
+
+def follower_summary(aid: str, recs: list[dict[str, Any]],
+                     K_true: np.ndarray | None) -> dict[str, Any]:
+    """One follower's row of the summary, from its run log."""
+    tel = _telemetry(recs)
+    t, e = formation_error_series(tel)
+    last = tel[-1] if tel else {}
+    K = np.array(last.get("K", []), dtype=float)
+    K_star = np.array(_start_record(recs).get("K_star", []), dtype=float).reshape(-1)
+    return {
+        "id": aid,
+        **formation_section(t, e),
+        **gain_update_section([r for r in recs if r.get("type") == "gain"]),
+        **deadline_section(last),
+        **gain_error_section(K, K_star),
+        "flight_s": float(t[-1]) if t.size else 0.0,
+        "tick_p99_ms": float(np.percentile([r["exec_ms"] for r in tel], 99)) if tel else 0.0,
+        **true_model_section(K, K_true),
+    }
+
+
 def summarise(run_dir: Path) -> dict[str, Any]:
     """The run summary (the ``--json`` document of ``swarm demo``)."""
     logs = load_logs(run_dir)
-    cfg_path = run_dir / "swarm.toml"
-    K_true = mock_true_gain(cfg_path) if (run_dir / "mock.log").exists() else None
+    K_true = mock_true_gain(run_dir / "swarm.toml") if (run_dir / "mock.log").exists() else None
     followers = []
     leader: dict[str, Any] = {}
     for aid, recs in logs.items():
-        start = next((r for r in recs if r.get("type") == "start"), {})
-        tel = _telemetry(recs)
-        gains = [r for r in recs if r.get("type") == "gain"]
-        if start.get("role") == "leader":
-            if tel:
-                err = np.array([r["formation_error_m"] for r in tel
-                                if r.get("formation_error_m") is not None])
-                leader = {"id": aid, "tracking_rms_error_m": float(np.sqrt(np.mean(err**2)))
-                          if err.size else math.nan, "flight_s": tel[-1]["t_s"]}
-            continue
-        valid = [r for r in tel if r.get("formation_error_m") is not None]
-        t = np.array([r["t_s"] for r in valid])
-        e = np.array([r["formation_error_m"] for r in valid])
-        tf = time_to_formation(t, e) if t.size else math.nan
-        after = e[t >= tf] if math.isfinite(tf) else e[t >= (t[-1] / 2 if t.size else 0)]
-        last = tel[-1] if tel else {}
-        rejected: dict[str, int] = {}
-        for g in gains:
-            if not g.get("accepted"):
-                rejected[g["reason"]] = rejected.get(g["reason"], 0) + 1
-        K = np.array(last.get("K", []), dtype=float)
-        K_star = np.array(start.get("K_star", []), dtype=float).reshape(-1)
-        rel = (float(np.linalg.norm(K - K_star) / np.linalg.norm(K_star))
-               if K.size and K.size == K_star.size else math.nan)
-        row: dict[str, Any] = {
-            "id": aid,
-            "formation_rms_error_m": float(np.sqrt(np.mean(after**2))) if after.size else math.nan,
-            "time_to_formation_s": tf,
-            "gain_updates_accepted": sum(1 for g in gains if g.get("accepted")),
-            "gain_updates_rejected": sum(rejected.values()),
-            "rejected_by_reason": rejected,
-            "deadline_misses": int(last.get("deadline_misses", 0)),
-            "learner_frozen": bool(last.get("learner_frozen", False)),
-            "gain_rel_err": rel,
-            "final_K": K.tolist(),
-            "K_star": K_star.tolist(),
-            "flight_s": float(t[-1]) if t.size else 0.0,
-            "tick_p99_ms": float(np.percentile([r["exec_ms"] for r in tel], 99)) if tel else 0.0,
-        }
-        if K_true is not None and K.size == K_true.size:
-            row["gain_rel_err_true_model"] = float(np.linalg.norm(K - K_true.ravel())
-                                                   / np.linalg.norm(K_true))
-            row["K_true_model"] = K_true.ravel().tolist()
-        followers.append(row)
+        if _start_record(recs).get("role") == "leader":
+            leader = leader_summary(aid, _telemetry(recs)) or leader
+        else:
+            followers.append(follower_summary(aid, recs, K_true))
     reached = bool(followers) and all(math.isfinite(f["time_to_formation_s"]) for f in followers)
     return {"run_dir": str(run_dir), "followers": followers, "leader": leader,
             "formation_reached": reached,
@@ -201,19 +252,32 @@ def merge_events(run_dir: Path) -> Path:
 
 
 def write_plots(run_dir: Path) -> list[Path]:
+    """The run's figures in ``plots/``, recomputed from the agents' logs."""
+    logs = load_logs(run_dir)
+    out = run_dir / "plots"
+    out.mkdir(exist_ok=True)
+    starts = {aid: _start_record(rs) for aid, rs in logs.items()}
+    return [
+        plot_altitudes(logs, out / "altitudes.png"),
+        plot_formation_error(logs, starts, out / "formation_error.png"),
+        plot_learned_p(logs, _p_star(run_dir), out / "learned_P.png"),
+        plot_tick_times(logs, starts, out / "tick_times.png"),
+    ]
+
+
+def _figure(size: tuple[float, float]) -> tuple[Any, Any]:
+    """A new figure and its axes on the Agg backend: plots are files, no display is used."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    logs = load_logs(run_dir)
-    out = run_dir / "plots"
-    out.mkdir(exist_ok=True)
-    files: list[Path] = []
-    starts = {aid: next((r for r in rs if r.get("type") == "start"), {})
-              for aid, rs in logs.items()}
-    # 1. altitudes against their references
-    fig, ax = plt.subplots(figsize=(10, 5))
+    return plt.subplots(figsize=size)
+
+
+def plot_altitudes(logs: dict[str, list[dict[str, Any]]], path: Path) -> Path:
+    """Every agent's altitude (solid) against its reference (dashed, same colour)."""
+    fig, ax = _figure((10, 5))
     for aid, recs in logs.items():
         tel = _telemetry(recs)
         if not tel:
@@ -226,9 +290,13 @@ def write_plots(run_dir: Path) -> list[Path]:
     ax.set_ylabel("altitude [m]")
     ax.set_title("altitudes (solid) against their references (dashed)")
     ax.legend()
-    files.append(_save(fig, out / "altitudes.png"))
-    # 2. formation error
-    fig, ax = plt.subplots(figsize=(10, 4))
+    return _save(fig, path)
+
+
+def plot_formation_error(logs: dict[str, list[dict[str, Any]]],
+                         starts: dict[str, dict[str, Any]], path: Path) -> Path:
+    """Each follower's formation error [cm] with the in-formation band."""
+    fig, ax = _figure((10, 4))
     for aid, recs in logs.items():
         if starts[aid].get("role") == "leader":
             continue
@@ -239,10 +307,13 @@ def write_plots(run_dir: Path) -> list[Path]:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("formation error [cm]")
     ax.legend()
-    files.append(_save(fig, out / "formation_error.png"))
-    # 3. learned P entries over time against P*
-    fig, ax = plt.subplots(figsize=(10, 5))
-    p_star = _p_star(run_dir)
+    return _save(fig, path)
+
+
+def plot_learned_p(logs: dict[str, list[dict[str, Any]]], p_star: list[float] | None,
+                   path: Path) -> Path:
+    """The diagonal of each accepted learned P over time against the nominal P* (dashed)."""
+    fig, ax = _figure((10, 5))
     for aid, recs in logs.items():
         gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")]
         if not gains:
@@ -261,9 +332,13 @@ def write_plots(run_dir: Path) -> list[Path]:
     ax.set_xlabel("t [s]")
     ax.set_title("learned P diagonal (accepted updates) against the nominal P* (dashed)")
     ax.legend(fontsize=6, ncol=3)
-    files.append(_save(fig, out / "learned_P.png"))
-    # 4. tick-time histogram with the deadline
-    fig, ax = plt.subplots(figsize=(8, 4))
+    return _save(fig, path)
+
+
+def plot_tick_times(logs: dict[str, list[dict[str, Any]]],
+                    starts: dict[str, dict[str, Any]], path: Path) -> Path:
+    """Histogram of tick execution times with the deadline (the last agent's period)."""
+    fig, ax = _figure((8, 4))
     period_ms = None
     for aid, recs in logs.items():
         tel = _telemetry(recs)
@@ -274,8 +349,7 @@ def write_plots(run_dir: Path) -> list[Path]:
         ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
     ax.set_xlabel("tick execution time [ms]")
     ax.legend()
-    files.append(_save(fig, out / "tick_times.png"))
-    return files
+    return _save(fig, path)
 
 
 def _p_star(run_dir: Path) -> list[float] | None:
