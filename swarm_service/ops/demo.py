@@ -19,7 +19,8 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -151,21 +152,68 @@ def write_events(run_dir: Path, report: Callable[[str], None] = _progress) -> bo
     return True
 
 
-def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
-             inject_delay_ms: float | None, run_dir: Path | None, as_json: bool,
-             seed: int | None, live: bool = True) -> int:
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT/SIGTERM set while the block runs, instead of killing this process:
+    the supervision loop then ends and the supervisor lands every drone.  The previous
+    handlers are back afterwards."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _add_agents(sup: Supervisor, cfg_path: str | Path, ids: list[str], run_dir: Path,
+                extra: list[str]) -> None:
+    """One supervised ``swarm agent`` per id, its run log and output in ``agents/``."""
+    for aid in ids:
+        sup.add(aid, agent_argv(cfg_path, aid, run_dir / "agents" / f"{aid}.jsonl", extra),
+                run_dir / "agents" / f"{aid}.log")
+
+
+def check_demo_args(drones: int, duration_s: float, learner: str, period_s: float,
+                    inject_delay_ms: float | None) -> tuple[float, str]:
+    """The demo's flags checked before anything is written: the agents' own bounds, named by
+    the demo's flags (the config file is written after).  Returns ``(period_s, learner)``
+    as the config parser has them."""
     if drones < 2:
         raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {drones}")
     if duration_s <= 0:
         raise ConfigError(f"--duration: must be > 0, got {duration_s}")
     from swarm_service import config
 
-    # the agents' own bounds, named by the demo's flags (the config file is written after)
     period_s = config.check_value("timing.period_s", period_s, "--period-s")
     learner = config.check_value("learner.kind", learner, "--learner")
     if inject_delay_ms is not None:
         config.check_value("learner.inject_delay_ms", inject_delay_ms, "--inject-learner-delay-ms")
-    rng = random.Random(seed)
+    return period_s, learner
+
+
+@dataclass(frozen=True)
+class DemoRun:
+    """A demo's run folder with its config written and parsed."""
+
+    run_dir: Path
+    cfg_path: Path
+    ids: list[str]
+    """Agent ids, leader first."""
+    mock_base: int
+    """TCP port of the mock's first vehicle (the others at +10 each)."""
+
+
+def new_demo_run(run_dir: Path | None, drones: int, learner: str, period_s: float,
+                 rng: random.Random) -> DemoRun:
+    """Make a fresh run folder (default ``runs/demo-<time>``) and write its swarm config on
+    free loopback ports; a folder that already holds a run is refused."""
+    from swarm_service import config
+
     if run_dir is None:
         run_dir = Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     run_dir = run_dir.resolve()
@@ -176,58 +224,53 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
     cfg_path = run_dir / "swarm.toml"
     cfg_path.write_text(demo_config(drones, base, zports, run_dir / "state", learner, period_s))
     cfg = config.load(cfg_path)  # the same parser as the agents: fail here, not in N children
-    ids = [a.id for a in cfg.agents]
-    extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
-    if inject_delay_ms is not None:
-        extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
-    stop = threading.Event()
+    return DemoRun(run_dir, cfg_path, [a.id for a in cfg.agents], base)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    report = _progress if not as_json else (lambda s: print(f"swarm: {s}", file=sys.stderr))
-    try:
-        with Supervisor(report=report) as sup:
-            sup.add("sitl-mock", mock_argv(drones, base, ready_delay_s=2.0,
-                                           seed=seed if seed is not None else 1),
-                    run_dir / "mock.log", kind="mock")
-            for aid in ids:
-                sup.add(aid, agent_argv(cfg_path, aid, run_dir / "agents" / f"{aid}.jsonl",
-                                        extra), run_dir / "agents" / f"{aid}.log")
-            report(f"run folder {run_dir}; flying {drones} drones for {duration_s:.0f} s "
-                   f"(learner {learner}, {1 / period_s:.0f} Hz)")
-            sup.start_all()
-            view = LiveView(run_dir, ids)
-            t_end: float | None = None
-            t0 = time.monotonic()
-            while not stop.is_set():
-                sup.poll()
-                tels = [_last_t(run_dir, aid) for aid in ids]
-                if t_end is None and all(t is not None for t in tels):
-                    t_end = time.monotonic() + duration_s  # the flight clock starts airborne
-                    report("all drones airborne; control loops running")
-                if t_end is not None and time.monotonic() >= t_end:
-                    break
-                if sup.agents_finished():
-                    report("every agent has ended before the flight time; stopping")
-                    break
-                if t_end is None and time.monotonic() - t0 > 180:
-                    report("not every drone got airborne within 180 s; stopping")
-                    break
-                if live and not as_json:
-                    view.show()
-                stop.wait(1.0)
-            report("landing every drone")
-        merge_events(run_dir)
-        summary = summarise(run_dir)
-        summary["plots"] = [str(p) for p in write_plots(run_dir)]
-        summary["config"] = str(cfg_path)
-        summary["events"] = str(run_dir / "events.jsonl")
-        (run_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+TAKEOFF_TIMEOUT_S = 180.0
+"""The demo gives up when not every drone is airborne this long after the start."""
+
+
+def fly_demo(sup: Supervisor, run: DemoRun, duration_s: float, stop: threading.Event,
+             report: Callable[[str], None], view: LiveView | None) -> None:
+    """Supervise the started children until ``duration_s`` after every drone is airborne
+    (the flight clock starts then), every agent has ended, take-off took too long, or
+    ``stop`` is set; the live view, if any, is refreshed once a second."""
+    t_end: float | None = None
+    t0 = time.monotonic()
+    while not stop.is_set():
+        sup.poll()
+        if t_end is None and all(_last_t(run.run_dir, aid) is not None for aid in run.ids):
+            t_end = time.monotonic() + duration_s
+            report("all drones airborne; control loops running")
+        if t_end is not None and time.monotonic() >= t_end:
+            break
+        if sup.agents_finished():
+            report("every agent has ended before the flight time; stopping")
+            break
+        if t_end is None and time.monotonic() - t0 > TAKEOFF_TIMEOUT_S:
+            report(f"not every drone got airborne within {TAKEOFF_TIMEOUT_S:.0f} s; stopping")
+            break
+        if view is not None:
+            view.show()
+        stop.wait(1.0)
+
+
+def record_demo(run: DemoRun) -> dict[str, Any]:
+    """Write the run records (``events.jsonl``, plots, ``summary.json``) and return the
+    summary."""
+    merge_events(run.run_dir)
+    summary = summarise(run.run_dir)
+    summary["plots"] = [str(p) for p in write_plots(run.run_dir)]
+    summary["config"] = str(run.cfg_path)
+    summary["events"] = str(run.run_dir / "events.jsonl")
+    (run.run_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
+    return summary
+
+
+def demo_verdict(summary: dict[str, Any], run_dir: Path, as_json: bool) -> int:
+    """Print the summary; exit status 1 (and say so on stderr) unless every follower reached
+    its formation."""
     if as_json:
         print(json.dumps(json_safe(summary)))
     else:
@@ -238,6 +281,32 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
               "(see the summary above)", file=sys.stderr)
         return 1
     return 0
+
+
+def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
+             inject_delay_ms: float | None, run_dir: Path | None, as_json: bool,
+             seed: int | None, live: bool = True) -> int:
+    """``swarm demo``: set up a run folder, fly the mock swarm, land, record, judge."""
+    period_s, learner = check_demo_args(drones, duration_s, learner, period_s, inject_delay_ms)
+    run = new_demo_run(run_dir, drones, learner, period_s, random.Random(seed))
+    extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
+    if inject_delay_ms is not None:
+        extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
+    report = _progress if not as_json else (lambda s: print(f"swarm: {s}", file=sys.stderr))
+    with _stop_on_signals() as stop:
+        with Supervisor(report=report) as sup:
+            sup.add("sitl-mock", mock_argv(drones, run.mock_base, ready_delay_s=2.0,
+                                           seed=seed if seed is not None else 1),
+                    run.run_dir / "mock.log", kind="mock")
+            _add_agents(sup, run.cfg_path, run.ids, run.run_dir, extra)
+            report(f"run folder {run.run_dir}; flying {drones} drones for {duration_s:.0f} s "
+                   f"(learner {learner}, {1 / period_s:.0f} Hz)")
+            sup.start_all()
+            view = LiveView(run.run_dir, run.ids) if live and not as_json else None
+            fly_demo(sup, run, duration_s, stop, report, view)
+            report("landing every drone")
+        summary = record_demo(run)
+    return demo_verdict(summary, run.run_dir, as_json)
 
 
 def _last_line(path: Path) -> str:
@@ -291,67 +360,81 @@ def check_mock_params(specs: list[str], instances: int | None = None) -> list[st
     return specs
 
 
+def mock_layout(cfg: SwarmConfig) -> tuple[int, int, int]:
+    """``(instances, base port, first sysid)`` of the one sitl-mock that can serve every agent
+    of ``cfg`` (``--with-mock``): loopback TCP on ports BASE+10*i with consecutive sysids, as
+    sitl-mock serves them; anything else is a :class:`ConfigError`."""
+    from swarm_service.mavlink.endpoints import EndpointKind, parse_endpoint
+
+    eps = [parse_endpoint(a.mavlink) for a in cfg.agents]
+    if not all(e.kind is EndpointKind.TCP and e.host in ("127.0.0.1", "localhost") for e in eps):
+        raise ConfigError("--with-mock: every agent's mavlink must be tcp:127.0.0.1:PORT")
+    ports = sorted((e.port, a.sysid) for e, a in zip(eps, cfg.agents, strict=True))
+    base, sys0 = ports[0]
+    for i, (p, sid) in enumerate(ports):
+        if p != base + 10 * i or sid != sys0 + i:
+            raise ConfigError("--with-mock: agents' ports must be BASE+10*i and their "
+                              "sysids consecutive, like sitl-mock serves them")
+    return len(ports), base, sys0
+
+
+def new_launch_run(config_path: str, name: str, run_dir: Path | None) -> Path:
+    """The run folder (default ``runs/<name>-<time>``) with ``agents/`` and a copy of the
+    config; one that cannot be written is a :class:`ConfigError` now, while nothing flies."""
+    run_dir = (run_dir or Path("runs") / time.strftime(f"{name}-%Y%m%d-%H%M%S")).resolve()
+    try:
+        (run_dir / "agents").mkdir(parents=True, exist_ok=True)
+        (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
+    except OSError as e:
+        raise ConfigError(f"--run-dir {run_dir}: cannot write the run folder "
+                          f"({e.strerror})") from None
+    return run_dir
+
+
+def _report_logs(sup: Supervisor) -> None:
+    """Where each child writes its output (and each agent its run log)."""
+    for c in sup.children:
+        runlog = c.log_path.with_suffix(".jsonl") if c.kind == "agent" else None
+        _progress(f"{c.name}: log {c.log_path}"
+                  + (f", run log {runlog}" if runlog is not None else ""))
+
+
+def supervise_until_stopped(sup: Supervisor, stop: threading.Event) -> None:
+    """Poll the children (restarting crashed agents) until ``stop`` is set or every agent
+    has ended."""
+    while not stop.is_set():
+        sup.poll()
+        if sup.agents_finished():
+            _progress("every agent has ended (landed, or given up on); stopping")
+            break
+        stop.wait(0.5)
+
+
 def run_launch(config_path: str, with_mock: bool, run_dir: Path | None,
                extra_agent_args: list[str], mock_params: list[str] | None = None) -> int:
     """``swarm launch``: supervise the config's agents until SIGINT/SIGTERM."""
     from swarm_service import config
-    from swarm_service.mavlink.endpoints import EndpointKind, parse_endpoint
 
     cfg = config.load(config_path)
     mock_params = mock_params or []
     if mock_params and not with_mock:
         raise ConfigError("--mock-param needs --with-mock")
     check_mock_params(mock_params, len(cfg.agents))
-    run_dir = (run_dir or Path("runs") / time.strftime(f"{cfg.name}-%Y%m%d-%H%M%S")).resolve()
-    try:  # nothing flies yet: a run folder that cannot be written is an error now
-        (run_dir / "agents").mkdir(parents=True, exist_ok=True)
-        (run_dir / "swarm.toml").write_text(Path(config_path).read_text())
-    except OSError as e:
-        raise ConfigError(f"--run-dir {run_dir}: cannot write the run folder "
-                          f"({e.strerror})") from None
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with Supervisor(report=_progress) as sup:
-            if with_mock:
-                eps = [parse_endpoint(a.mavlink) for a in cfg.agents]
-                if not all(e.kind is EndpointKind.TCP and e.host in ("127.0.0.1", "localhost")
-                           for e in eps):
-                    raise ConfigError("--with-mock: every agent's mavlink must be "
-                                      "tcp:127.0.0.1:PORT")
-                ports = sorted((e.port, a.sysid) for e, a in zip(eps, cfg.agents, strict=True))
-                base, sys0 = ports[0]
-                for i, (p, sid) in enumerate(ports):
-                    if p != base + 10 * i or sid != sys0 + i:
-                        raise ConfigError("--with-mock: agents' ports must be BASE+10*i and their "
-                                          "sysids consecutive, like sitl-mock serves them")
-                sup.add("sitl-mock", mock_argv(len(ports), base, sys0,
-                                               state_dir=run_dir / "mock-state",
-                                               extra=mock_signing_args(cfg),
-                                               params=[*MOCK_SWARM_PARAMS, *mock_params]),
-                        run_dir / "mock.log", kind="mock")
-            for a in cfg.agents:
-                sup.add(a.id, agent_argv(config_path, a.id, run_dir / "agents" / f"{a.id}.jsonl",
-                                         extra_agent_args), run_dir / "agents" / f"{a.id}.log")
-            sup.start_all()
-            for c in sup.children:
-                runlog = c.log_path.with_suffix(".jsonl") if c.kind == "agent" else None
-                _progress(f"{c.name}: log {c.log_path}"
-                          + (f", run log {runlog}" if runlog is not None else ""))
-            while not stop.is_set():
-                sup.poll()
-                if sup.agents_finished():
-                    _progress("every agent has ended (landed, or given up on); stopping")
-                    break
-                stop.wait(0.5)
-            _progress("stopping: every drone lands first")
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    run_dir = new_launch_run(config_path, cfg.name, run_dir)
+    layout = mock_layout(cfg) if with_mock else None
+    with _stop_on_signals() as stop, Supervisor(report=_progress) as sup:
+        if layout is not None:
+            instances, base, sys0 = layout
+            sup.add("sitl-mock", mock_argv(instances, base, sys0,
+                                           state_dir=run_dir / "mock-state",
+                                           extra=mock_signing_args(cfg),
+                                           params=[*MOCK_SWARM_PARAMS, *mock_params]),
+                    run_dir / "mock.log", kind="mock")
+        _add_agents(sup, config_path, [a.id for a in cfg.agents], run_dir, extra_agent_args)
+        sup.start_all()
+        _report_logs(sup)
+        supervise_until_stopped(sup, stop)
+        _progress("stopping: every drone lands first")
     if write_events(run_dir):
         _progress(f"run records in {run_dir} (swarm report {run_dir})")
     return 0
