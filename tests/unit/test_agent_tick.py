@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from swarm_service.agent.gainstore import GainStore
 from swarm_service.agent.learning import GainEvent, LearnerCounters, LearnerResults, Notice
 from swarm_service.agent.setup import FlightBuilder
 from swarm_service.agent.tick import Tick, TickInputs, TickOutputs
+from swarm_service.bus.telemetry import TELEMETRY_FIELDS, parse_telemetry
 from swarm_service.ops.demo import demo_config
 
 PERIOD = 0.05
@@ -405,3 +408,123 @@ def test_the_run_log_and_the_bus_telemetry_each_keep_their_rate(tmp_path):
     assert rec["lag_source"] == "initial" and len(rec["K"]) == s.tick.model.pr.n
     st = s.tick.status(s.now)
     assert st["failsafe"] == "NOMINAL" and st["healthy"] and "gain_rel_err" in st
+
+
+# ------------------------------------------------------------------ the telemetry schema
+
+
+class _Link:
+    """The vehicle link as the shell's telemetry reads it: the Sim's HEARTBEAT and position."""
+
+    def __init__(self, sim: Sim) -> None:
+        self.sim = sim
+        self.last_heartbeat, self.last_position = sim.hb, sim.pos
+
+    def counters(self) -> dict[str, int]:
+        return {"rx": 100}
+
+    def heartbeat_age_s(self) -> float:
+        return self.sim.hb_age
+
+    def position_age_s(self) -> float:
+        return self.sim.pos_age
+
+    def rx_dropped(self) -> int:
+        return 0
+
+
+class _Bus:
+    def __init__(self, alive: frozenset[str]) -> None:
+        self._alive = alive
+
+    def counters(self) -> Any:
+        return SimpleNamespace(dropped_total=0)
+
+    def alive(self) -> frozenset[str]:
+        return self._alive
+
+
+PASSED_THROUGH = frozenset({
+    "envelope_clamps", "envelope_episodes", "formation_clamps", "large_signal_episodes",
+    "implausible_leader_states", "implausible_states", "neighbour_quarantines",
+    "quarantined_neighbours", "lag_s", "lag_source", "learner_relearns", "link_recoveries",
+    "mavlink_dropped", "mavlink_rx", "mavlink_signing",
+})
+"""Fields the agent publishes beyond :data:`TELEMETRY_FIELDS`: no operator tool reads them,
+``swarm monitor --json`` passes them through (see :mod:`swarm_service.bus.telemetry`).  A new
+field goes in the schema (a tool reads it) or here (it is only passed through)."""
+FOLLOWER_ONLY = frozenset({"input_gain", "disturbance_mps2"})
+"""Passed through by followers only: their vehicle estimator's input gain and disturbance."""
+
+
+def published_telemetry(tmp_path: Path, agent: str) -> dict[str, Any]:
+    """Fly ``agent``'s tick 3 s on the fake clock and build the bus telemetry the shell sends
+    when the tick says it is due (:meth:`Agent.telemetry`, the tick's fields included)."""
+    from swarm_service.agent.runner import Agent, AgentOptions
+
+    s = Sim(tmp_path, agent)
+    outs = s.run(3.0)
+    assert outs[-1].publish_telemetry or any(o.publish_telemetry for o in outs[-5:])
+    shell = Agent(s.cfg, AgentOptions(agent, log_path=tmp_path / "run.jsonl",
+                                      state_dir=tmp_path / "shell"), clock=lambda: s.now)
+    shell.tick, shell.worker = s.tick, s.worker
+    shell.loop.stats.ticks = len(outs)
+    shell.loop.stats.exec_s.extend([0.002] * len(outs))
+    return shell.telemetry(_Link(s), _Bus(s.alive), s.now)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("agent", ["leader", "f1"])
+def test_published_telemetry_has_the_schemas_fields_with_the_schemas_kinds(tmp_path, agent):
+    tel = published_telemetry(tmp_path, agent)
+    schema = {f.name: f for f in TELEMETRY_FIELDS}
+    followers_only = {"K", "gain_rel_err", "formation_error_raw_leader_m"}
+    expected = set(schema) | PASSED_THROUGH
+    if agent == "leader":
+        expected -= followers_only
+        assert followers_only <= {n for n, f in schema.items() if f.optional}
+    else:
+        expected |= FOLLOWER_ONLY
+    assert sorted(set(tel) - expected) == [], "published but in neither the schema nor the list"
+    assert sorted(expected - set(tel)) == [], "in the schema but not published"
+    clean, bad = parse_telemetry(tel)
+    assert bad == [], {n: tel[n] for n in bad}
+    assert set(clean) == set(schema) & set(tel)
+
+
+class _Reads(dict):  # type: ignore[type-arg]
+    """A dict that notes every key looked up in it."""
+
+    def __init__(self, *a: Any) -> None:
+        super().__init__(*a)
+        self.read: set[str] = set()
+
+    def __getitem__(self, k: str) -> Any:
+        self.read.add(k)
+        return super().__getitem__(k)
+
+    def get(self, k: str, default: Any = None) -> Any:
+        self.read.add(k)
+        return super().get(k, default)
+
+    def __contains__(self, k: object) -> bool:
+        self.read.add(str(k))
+        return super().__contains__(k)
+
+
+@pytest.mark.parametrize("agent", ["leader", "f1"])
+def test_the_monitor_and_its_metrics_read_only_schema_fields_the_agent_sends(tmp_path, agent):
+    """What ``swarm monitor`` shows and exports comes from the schema's fields of a real
+    tick's telemetry: a name it looks up that the schema does not have would stay blank."""
+    from swarm_service.ops.fleet import AgentRow
+    from swarm_service.ops.metrics import SwarmMetrics
+    from swarm_service.ops.monitor import render_table
+
+    tel = published_telemetry(tmp_path, agent)
+    row = AgentRow(agent)
+    assert row.apply_telemetry(tel, 10.0) == []
+    row.values = _Reads(row.values)
+    render_table([row], now=10.5)
+    SwarmMetrics([agent]).observe(row)
+    schema = {f.name for f in TELEMETRY_FIELDS}
+    assert row.values.read - schema == set()
+    assert {"altitude_m", "formation_error_m", "healthy", "tick_p99_ms"} <= row.values.read
