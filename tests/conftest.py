@@ -1,4 +1,12 @@
-"""Fixtures shared by every test folder: a small real filesystem for disk faults."""
+"""Fixtures shared by every test folder: a small real filesystem for disk faults; and the
+property tests' profile.
+
+Hypothesis draws its examples from a fixed seed by default (``derandomize``): the suite gives
+the same verdict on every run, and a property that fails does so for everyone (CI once drew a
+slow plant that the learner test had not met before).  ``HYPOTHESIS_PROFILE=explore`` draws
+fresh examples, to look for new counterexamples on purpose; add what it finds as an
+``@example``.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +19,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 
 class SmallDisk:

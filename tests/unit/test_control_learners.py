@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from swarm_service.control.experiments import Scenario, simulate_digital
@@ -115,6 +115,7 @@ def run_qpi(Ad, Bd, Qd, Rd, K0, steps, seed, noise=0.05, cfg=None):
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(2, 4), seed=st.integers(0, 10_000))
+@example(n=4, seed=696)
 def test_q_learner_converges_to_the_dare_gain_on_random_plants(n, seed):
     rng = np.random.default_rng(seed)
     A, B = random_plant(rng, n, 1)
@@ -125,7 +126,10 @@ def test_q_learner_converges_to_the_dare_gain_on_random_plants(n, seed):
     # nearly uncontrollable draws (an optimal pole at |z| > 0.995) are not a fair test of any
     # learner in 800 samples; they are filtered, not failed
     assume(np.max(np.abs(ref.closed_loop_eigs)) < 0.995 and np.linalg.norm(ref.K) < 100)
-    K, _L, _ = run_qpi(Ad, Bd, Qd, Rd, K0, 800, seed)
+    # 1600 samples: on slow draws (n=4, seed=696: K0's closed-loop pole at 0.955) the critic of
+    # K0 is not positive definite for the first ~1000 samples, as its slowest mode is barely
+    # excited by the exploration; 800 failed there (found by a random CI draw)
+    K, _L, _ = run_qpi(Ad, Bd, Qd, Rd, K0, 1600, seed)
     assert rel_err(K, ref.K) < 1e-3
 
 
