@@ -21,6 +21,7 @@ from swarm_service.agent.design import (
     build_plant_monitor,
     initial_gain,
     make_learner,
+    start_gain,
 )
 from swarm_service.agent.envelope import VerticalEnvelope
 from swarm_service.agent.failsafe import Failsafe, FailsafeConfig
@@ -87,10 +88,10 @@ class FlightBuilder:
                 lp.low_m, lp.high_m, lp.period_s, lp.kp_per_s2, lp.kv_per_s, lim.accel_up_mps2,
                 lim.accel_down_mps2, envelope=envelope)), None
         model = self.model
-        # K0 is designed on the slowest lag, not on model.pr's: one DARE serves as the first
-        # gain and as the large-signal gain of the scheduling
+        # both designed on the slowest lag, not on model.pr's: K0 is the large-signal gain of
+        # the scheduling, the start gain the one the learner starts from (design.start_gain)
         self._k0 = initial_gain(model.pr, cfg)
-        K0 = self._k0 if cfg.learner.kind != "fixed" else model.K_star
+        K0 = start_gain(model.pr, cfg) if cfg.learner.kind != "fixed" else model.K_star
         learner = make_learner(cfg, model.pr, K0)
         K0 = self._resume(learner, K0)
         follower = self._follower(learner, K0, envelope)

@@ -14,9 +14,9 @@ import pytest
 
 from swarm_service import config
 from swarm_service.agent.controller import Exploration, FollowerController, VerticalState
+from swarm_service.agent.design import MAX_ERROR_M, build_estimator, initial_gain, start_gain
 from swarm_service.agent.envelope import CommandShaper, VerticalEnvelope
 from swarm_service.agent.problem import INITIAL_LAG_S, build_problem
-from swarm_service.agent.runner import MAX_ERROR_M, build_estimator, initial_gain
 from swarm_service.control.lag_id import LagIdentifier
 from swarm_service.control.models import zoh
 from swarm_service.mavlink.limits import CONSERVATIVE
@@ -181,6 +181,26 @@ def test_k0_is_stabilising_for_every_lag_from_50_to_500_ms(tau: float, filter_la
     tail = h[-400:]
     assert tail.max() - tail.min() < 0.01 * step_m  # settled, not oscillating
     assert h.min() > 0.0
+
+
+@pytest.mark.parametrize("tau", [0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5])
+@pytest.mark.parametrize("filter_lag", ["initial", "identified"])
+@pytest.mark.parametrize("step_m", [0.01, 0.3, 1.0, 5.0, 20.0])
+def test_the_start_gain_with_k0_scheduled_is_stabilising_for_every_lag_from_50_to_500_ms(
+        tau: float, filter_lag: str, step_m: float) -> None:
+    """The gain a learning follower starts on, flown as the agent flies it (K0 for the large
+    signals), against the same vehicles as K0 above: every step settles to 1 % of itself,
+    with no limit cycle, and the start gain flies again at the end."""
+    cfg = config.parse(config.tomllib.loads(MIN_CFG))
+    pr, fc = follower(None if filter_lag == "initial" else tau)
+    fc.K_safe = fc.K.copy()  # follower() starts on K0
+    fc.set_gain(start_gain(pr, cfg), bumpless=False)
+    h = closed_loop(fc, pr, tau, (3.0, 0.0), h0=4.0 + step_m, n=2400)
+    assert abs(h[-1] - 4.0) < 0.01 * max(step_m, 0.05)
+    tail = h[-400:]
+    assert tail.max() - tail.min() < 0.01 * max(step_m, 0.05)
+    assert h.min() > 0.0
+    assert not fc.large_signal
 
 
 def test_a_forged_formation_point_above_the_ceiling_is_not_flown_to() -> None:
