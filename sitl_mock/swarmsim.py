@@ -27,7 +27,7 @@ import math
 import statistics
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,10 +89,14 @@ class _Agent:
     seq: int = 0
 
 
-def _vehicle(seed: int, instance: int, physics_dt: float) -> Vehicle:
-    """A mock vehicle with its default parameters, EKF ready, GUIDED and armed."""
+def _vehicle(seed: int, instance: int, physics_dt: float,
+             params_set: Mapping[str, float]) -> Vehicle:
+    """A mock vehicle with its default parameters (and ``params_set``), EKF ready, GUIDED
+    and armed."""
     params = ParamStore()
     params.set("FS_GCS_ENABLE", 0.0)  # no ground station heartbeats in here
+    for name, value in params_set.items():
+        params.set(name, value)
     v = Vehicle(params, seed=seed, instance=instance)
     for _ in range(round(60.0 / physics_dt)):
         if v.ekf_ready:
@@ -123,14 +127,33 @@ def _envelope(cfg: SwarmConfig, params: ParamStore) -> VerticalEnvelope:
         jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
 
 
-def simulate(cfg: SwarmConfig, seed: int, duration_s: float,
-             physics_hz: float = 400.0) -> dict[str, Any]:
+@dataclass(frozen=True)
+class ParamChange:
+    """A vehicle parameter set in flight (a SIM_* fault, a tuning change), as a ground station
+    would set it."""
+
+    t_s: float
+    """Seconds into the formation flight."""
+    agent: str
+    name: str
+    value: float
+
+
+def simulate(cfg: SwarmConfig, seed: int, duration_s: float, physics_hz: float = 400.0,
+             params: Mapping[str, Mapping[str, float]] | None = None,
+             changes: Sequence[ParamChange] = ()) -> dict[str, Any]:
     """Fly ``cfg``'s swarm for ``duration_s`` of formation flight; the per-follower summary.
 
     ``seed`` seeds every vehicle's sensor noise and physics (instance i: ``(seed, i)``); the
-    agents' own seeds (exploration) come from their ids as in flight.  Same arguments, same
-    result.
+    agents' own seeds (exploration) come from their ids as in flight.  ``params``: per agent
+    id, vehicle parameters set before take-off; ``changes``: parameters set in flight.  Same
+    arguments, same result.
     """
+    params = params or {}
+    unknown = ({*params} | {c.agent for c in changes}) - {a.id for a in cfg.agents}
+    if unknown:
+        raise ValueError(f"no such agent: {', '.join(sorted(unknown))}")
+    pending = sorted(changes, key=lambda c: c.t_s)
     physics_dt = 1.0 / physics_hz
     period = cfg.timing.period_s
     sub = max(1, round(period / physics_dt))
@@ -141,7 +164,7 @@ def simulate(cfg: SwarmConfig, seed: int, duration_s: float,
 
     vehicles = []
     for i, me in enumerate(cfg.agents):
-        v = _vehicle(seed, i, physics_dt)
+        v = _vehicle(seed, i, physics_dt, params.get(me.id, {}))
         if v.takeoff(cfg.limits.start_altitude_m + me.offset_m) != Result.ACCEPTED:
             raise RuntimeError(f"{me.id}: the mock refused the take-off")
         vehicles.append(v)
@@ -166,7 +189,11 @@ def simulate(cfg: SwarmConfig, seed: int, duration_s: float,
         t0 = now[0]
         latest: dict[str, tuple[_Message, float]] = {}
         alive = frozenset(a.me.id for a in agents)
+        by_id = {a.me.id: a for a in agents}
         for _ in range(round(duration_s / period)):
+            while pending and now[0] - t0 >= pending[0].t_s:
+                c = pending.pop(0)
+                by_id[c.agent].vehicle.params.set(c.name, c.value)
             published = {}
             for a in agents:
                 published.update(_step(a, now[0], period, latest, alive))
@@ -227,6 +254,7 @@ def _summary(a: _Agent, t0: float) -> dict[str, Any]:
     err = [f["formation_error_m"] for f in tel]
     lag = next((f for kind, _, f in a.records if kind == "lag_identified"), None)
     return {
+        "plant_changes": [round(t - t0, 2) for kind, t, _ in a.records if kind == "plant_change"],
         "updates_accepted": len(accepted),
         "first_update_s": round(accepted[0]["t_s"], 2) if accepted else None,
         "rejected": dict(sorted(rejected.items())),
@@ -239,9 +267,33 @@ def _summary(a: _Agent, t0: float) -> dict[str, Any]:
     }
 
 
-def _one(args: tuple[str, int, float]) -> dict[str, Any]:
-    path, seed, duration = args
-    return simulate(swarm_config.load(path), seed, duration)
+def _one(args: tuple[str, int, float, dict[str, dict[str, float]], list[ParamChange]]
+         ) -> dict[str, Any]:
+    path, seed, duration, params, changes = args
+    return simulate(swarm_config.load(path), seed, duration, params=params, changes=changes)
+
+
+def parse_assignment(text: str) -> tuple[str, str, float]:
+    """``AGENT.NAME=VALUE`` (e.g. ``f1.PSC_ACCZ_I=0``) as ``(agent, name, value)``."""
+    target, sep, value = text.partition("=")
+    agent, dot, name = target.partition(".")
+    if not (sep and dot and agent and name):
+        raise ValueError(f"{text!r}: expected AGENT.NAME=VALUE")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{text!r}: the value must be finite")
+    return agent, name, v
+
+
+def parse_change(text: str) -> ParamChange:
+    """``T:AGENT.NAME=VALUE``: set the parameter ``T`` seconds into the formation flight."""
+    t, sep, rest = text.partition(":")
+    if not sep:
+        raise ValueError(f"{text!r}: expected T:AGENT.NAME=VALUE")
+    t_s = float(t)
+    if not (math.isfinite(t_s) and t_s >= 0):
+        raise ValueError(f"{text!r}: the time must be >= 0 s")
+    return ParamChange(t_s, *parse_assignment(rest))
 
 
 def distribution(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -273,15 +325,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1, help="first vehicle seed (default 1)")
     p.add_argument("--seeds", type=int, default=1, help="number of seeded flights")
     p.add_argument("--jobs", type=int, default=0, help="processes (default: the cores)")
+    p.add_argument("--set", action="append", default=[], metavar="AGENT.NAME=VALUE",
+                   help="a vehicle parameter before take-off, e.g. f1.PSC_ACCZ_I=0")
+    p.add_argument("--at", action="append", default=[], metavar="T:AGENT.NAME=VALUE",
+                   help="a vehicle parameter set T s into the formation flight, e.g. "
+                        "35:f1.SIM_MASS_PCT=-30")
     a = p.parse_args(argv)
     if not (a.duration > 0 and a.seeds >= 1):
         p.error("--duration must be > 0 and --seeds >= 1")
     try:
-        swarm_config.load(a.config)
+        params: dict[str, dict[str, float]] = {}
+        for text in a.set:
+            agent, name, value = parse_assignment(text)
+            params.setdefault(agent, {})[name] = value
+        changes = [parse_change(text) for text in a.at]
+    except ValueError as e:
+        p.error(str(e))
+    try:
+        cfg = swarm_config.load(a.config)
     except (OSError, ConfigError) as e:
         print(f"swarmsim: {e}", file=sys.stderr)
         return 2
-    jobs = [(a.config, s, a.duration) for s in range(a.seed, a.seed + a.seeds)]
+    unknown = ({*params} | {c.agent for c in changes}) - {ag.id for ag in cfg.agents}
+    if unknown:
+        p.error(f"no such agent in {a.config}: {', '.join(sorted(unknown))}")
+    jobs = [(a.config, s, a.duration, params, changes)
+            for s in range(a.seed, a.seed + a.seeds)]
     if a.seeds == 1:
         runs = [_one(jobs[0])]
     else:

@@ -8,7 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl_mock.swarmsim import distribution, simulate
+import pytest
+
+from sitl_mock.swarmsim import ParamChange, distribution, parse_assignment, parse_change, simulate
 from swarm_service import config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -50,3 +52,31 @@ def test_a_bad_config_is_a_clear_error(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-m", "sitl_mock.swarmsim", "--config", str(bad)],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert p.returncode == 2 and "swarmsim:" in p.stderr and "bogus" in p.stderr, p.stderr
+
+
+def test_parameters_set_before_and_during_the_flight_reach_the_vehicle() -> None:
+    """A 30 % payload drop on f1 mid-flight: f1's flight differs from the calm one, f2's is
+    the same (the change reached f1's vehicle only); ArduCopter's loops (the mock's) take the
+    drop out, so no plant change is declared."""
+    cfg = config.load(SHIPPED)
+    calm = simulate(cfg, 2, 16.0)
+    drop = simulate(cfg, 2, 16.0, changes=[ParamChange(10.0, "f1", "SIM_MASS_PCT", -30.0)])
+    assert drop["followers"]["f1"] != calm["followers"]["f1"]
+    assert drop["followers"]["f2"] == calm["followers"]["f2"]
+    assert drop["followers"]["f1"]["plant_changes"] == []
+    with pytest.raises(ValueError, match="no such agent: f9"):
+        simulate(cfg, 2, 1.0, params={"f9": {"SIM_MASS_PCT": 1.0}})
+
+
+@pytest.mark.parametrize("text", ["f1.X", "f1=2", ".X=1", "f1.X=nan", "f1.X=abc"])
+def test_a_bad_assignment_is_refused(text: str) -> None:
+    with pytest.raises(ValueError):
+        parse_assignment(text)
+
+
+def test_a_change_names_its_time_agent_parameter_and_value() -> None:
+    assert parse_change("35:f1.SIM_MASS_PCT=-30") == ParamChange(35.0, "f1", "SIM_MASS_PCT",
+                                                                  -30.0)
+    for bad in ("f1.X=1", "-1:f1.X=1", "inf:f1.X=1"):
+        with pytest.raises(ValueError):
+            parse_change(bad)
