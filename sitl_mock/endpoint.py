@@ -31,12 +31,12 @@ import numpy as np
 from pymavlink.dialects.v10 import ardupilotmega as apm1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from sitl_mock import messages
 from sitl_mock.params import PARAM_ALIASES, PARAM_DEFS, PARAM_INDEX, ParamError, param_known
 from sitl_mock.signing import VehicleSigning
 from sitl_mock.vehicle import Frame, Result, Severity, TargetOutcome, Vehicle
 
 COMPONENT_ID = 1
-FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7-official"
 MAX_STREAM_HZ = 50.0
 MAX_OUT_QUEUE = 4096
 MSG_ID_SET_MODE = 11
@@ -129,6 +129,9 @@ def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
     return header + payload + struct.pack("<H", crc.crc)
 
 
+CommandHandler = Callable[["Link", tuple[float, ...], "int | None"], Result]
+"""A MAV_CMD: the link it came on, params 1..7, the COMMAND_INT frame (None: COMMAND_LONG)."""
+
 #: What building or packing a message raises for a value outside its wire range.
 _UNBUILDABLE = (struct.error, OverflowError, ValueError)
 
@@ -213,6 +216,20 @@ class VehicleEndpoint:
             "AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request,
             "SYSTEM_TIME": self._ignore,
         }
+        self.commands: dict[int, CommandHandler] = {
+            apm.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            apm.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            apm.MAV_CMD_NAV_LAND: self._cmd_land,
+            apm.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
+            apm.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            apm.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            apm.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            apm.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            apm.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
+            apm.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+        }
+        """MAV_CMD → handler (COMMAND_LONG and COMMAND_INT alike); any other is UNSUPPORTED
+        (MAV_CMD_REQUEST_PROTOCOL_VERSION too: ArduPilot does not implement it)."""
 
     # ------------------------------------------------------------------ links
     @property
@@ -403,233 +420,12 @@ class VehicleEndpoint:
         self.flush_delayed()
 
     # ------------------------------------------------------------------ builders
-    def heartbeat(self) -> Any:
-        v = self.vehicle
-        base = apm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | apm.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        base |= apm.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if v.mode in (4, 3, 6):
-            base |= apm.MAV_MODE_FLAG_GUIDED_ENABLED
-        if v.armed:
-            base |= apm.MAV_MODE_FLAG_SAFETY_ARMED
-        return apm.MAVLink_heartbeat_message(
-            apm.MAV_TYPE_QUADROTOR,
-            apm.MAV_AUTOPILOT_ARDUPILOTMEGA,
-            base,
-            int(v.mode),
-            int(v.system_status),
-            3,
-        )
-
     def build(self, msg_id: int) -> Any:
-        v = self.vehicle
-        if msg_id == apm.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.heartbeat()
-        tm = v.telemetry()
-        t_ms = tm.time_boot_ms & 0xFFFFFFFF
-        pos, vel = tm.pos_ned_m, tm.vel_ned_m_s
-        if msg_id == apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return apm.MAVLink_local_position_ned_message(t_ms, *pos, *vel)
-        if msg_id == apm.MAVLINK_MSG_ID_ATTITUDE:
-            return apm.MAVLink_attitude_message(
-                t_ms, tm.roll_rad, tm.pitch_rad, tm.yaw_rad, 0.0, 0.0, 0.0
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = v.ned_to_global(pos)
-            rel = v.home_ned_m[2] - pos[2]
-            hdg = int(math.degrees(tm.yaw_rad) % 360.0 * 100) % 36000
-            return apm.MAVLink_global_position_int_message(
-                t_ms,
-                int(lat * 1e7),
-                int(lon * 1e7),
-                int(alt * 1000),
-                int(rel * 1000),
-                _i16(vel[0] * 100),
-                _i16(vel[1] * 100),
-                _i16(vel[2] * 100),
-                hdg,
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_SYS_STATUS:
-            # gyro, accel, mag, baro, GPS, RC, motors, AHRS, battery, pre-arm (as ArduCopter)
-            sensors = 0x0020_FC2F | apm.MAV_SYS_STATUS_PREARM_CHECK
-            health = sensors | apm.MAV_SYS_STATUS_GEOFENCE  # no fence, so no breach
-            if not v.ekf_ready:
-                health &= ~(apm.MAV_SYS_STATUS_AHRS | apm.MAV_SYS_STATUS_PREARM_CHECK)
-            return apm.MAVLink_sys_status_message(
-                sensors,
-                sensors,
-                health,
-                250,
-                12600 - int(400 * tm.thrust_frac),
-                int(100 + 1500 * tm.thrust_frac),
-                95,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return apm.MAVLink_system_time_message(self.boot_unix_us + int(v.time_s * 1e6), t_ms)
-        if msg_id == apm.MAVLINK_MSG_ID_VFR_HUD:
-            gs = math.hypot(vel[0], vel[1])
-            return apm.MAVLink_vfr_hud_message(
-                gs,
-                gs,
-                int(math.degrees(tm.yaw_rad) % 360.0),
-                int(100 * tm.thrust_frac),
-                v.ekf_origin.alt_m - pos[2],
-                -vel[2],
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
-            var = 0.05 if v.ekf_ready else 1.5
-            return apm.MAVLink_ekf_status_report_message(v.ekf_flags, var, var, var, var, 0.0, 0.0)
-        if msg_id == apm.MAVLINK_MSG_ID_HOME_POSITION:
-            lat, lon, alt = v.ned_to_global(v.home_ned_m)
-            return apm.MAVLink_home_position_message(
-                int(lat * 1e7),
-                int(lon * 1e7),
-                int(alt * 1000),
-                *v.home_ned_m,
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-                self.boot_unix_us + int(v.time_s * 1e6),
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            o = v.ekf_origin
-            return apm.MAVLink_gps_global_origin_message(
-                int(o.lat_deg * 1e7),
-                int(o.lon_deg * 1e7),
-                int(o.alt_m * 1000),
-                self.boot_unix_us + int(v.time_s * 1e6),
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_GPS_RAW_INT:
-            lat, lon, alt = v.ned_to_global(pos)
-            return apm.MAVLink_gps_raw_int_message(
-                int(v.time_s * 1e6),
-                3 if v.ekf_ready else 1,
-                int(lat * 1e7),
-                int(lon * 1e7),
-                int(alt * 1000),
-                121,
-                65535,
-                int(math.hypot(vel[0], vel[1]) * 100),
-                65535,
-                10,
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self.autopilot_version()
-        if msg_id == apm.MAVLINK_MSG_ID_BATTERY_STATUS:
-            volt = 12600 - int(400 * tm.thrust_frac)
-            return apm.MAVLink_battery_status_message(
-                0,
-                0,
-                0,
-                32767,
-                [volt] + [65535] * 9,
-                int(100 + 1500 * tm.thrust_frac),
-                -1,
-                -1,
-                95,
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            if not v.armed or v.land_complete:
-                landed = apm.MAV_LANDED_STATE_ON_GROUND
-            else:
-                landed = apm.MAV_LANDED_STATE_IN_AIR
-            return apm.MAVLink_extended_sys_state_message(0, landed)
-        if msg_id == apm.MAVLINK_MSG_ID_VIBRATION:
-            return apm.MAVLink_vibration_message(int(v.time_s * 1e6), 0.01, 0.01, 0.01, 0, 0, 0)
-        if msg_id == apm.MAVLINK_MSG_ID_WIND:
-            g = v.state.gust_ned_m_s
-            ws = v.derived.phys.wind_steady_ned_m_s
-            wn, we, wd = g[0] + ws[0], g[1] + ws[1], g[2] + ws[2]
-            direction = math.degrees(math.atan2(-we, -wn)) % 360.0
-            return apm.MAVLink_wind_message(direction, math.hypot(wn, we), -wd)
-        if msg_id == apm.MAVLINK_MSG_ID_RAW_IMU:
-            return apm.MAVLink_raw_imu_message(
-                int(v.time_s * 1e6), 0, 0, -1000, 0, 0, 0, 200, 0, 400
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_SCALED_PRESSURE:
-            return apm.MAVLink_scaled_pressure_message(t_ms, 1013.25 - 0.12 * -pos[2], 0.0, 2500)
-        if msg_id == apm.MAVLINK_MSG_ID_POWER_STATUS:
-            return apm.MAVLink_power_status_message(5000, 0, 0)
-        if msg_id == apm.MAVLINK_MSG_ID_MEMINFO:
-            return apm.MAVLink_meminfo_message(0, 65535, 131072)
-        if msg_id == apm.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return apm.MAVLink_mission_current_message(0)
-        if msg_id == apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            pwm = 1000 + int(1000 * tm.thrust_frac) if v.armed else 1000
-            return apm.MAVLink_servo_output_raw_message(
-                int(v.time_s * 1e6) & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0
-            )
-        if msg_id == apm.MAVLINK_MSG_ID_RC_CHANNELS:
-            ch = [1500, 1500, v.rc_throttle_pwm, 1500] + [1500] * 4 + [0] * 10
-            return apm.MAVLink_rc_channels_message(t_ms, 8, *ch, 255)
-        if msg_id in (
-            apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-            apm.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
-        ):
-            tg = v.target
-            p_ref = tuple(v.ctrl.p_ref)
-            v_ref = tuple(v.ctrl.v_ref)
-            if msg_id == apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-                return apm.MAVLink_position_target_local_ned_message(
-                    t_ms,
-                    apm.MAV_FRAME_LOCAL_NED,
-                    0,
-                    *p_ref,
-                    *v_ref,
-                    *tg.accel_ned_m_s2,
-                    tg.yaw_rad or 0.0,
-                    tg.yaw_rate_rad_s,
-                )
-            lat, lon, alt = v.ned_to_global((p_ref[0], p_ref[1], p_ref[2]))
-            return apm.MAVLink_position_target_global_int_message(
-                t_ms,
-                apm.MAV_FRAME_GLOBAL_INT,
-                0,
-                int(lat * 1e7),
-                int(lon * 1e7),
-                alt,
-                *v_ref,
-                *tg.accel_ned_m_s2,
-                tg.yaw_rad or 0.0,
-                tg.yaw_rate_rad_s,
-            )
-        return None
+        """The message ``msg_id`` as this vehicle would send it now (see :mod:`messages`)."""
+        return messages.build(self.vehicle, msg_id, self.boot_unix_us, self.instance)
 
     def autopilot_version(self) -> Any:
-        caps = (
-            apm.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | apm.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | apm.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | apm.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | apm.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | apm.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | apm.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-            | apm.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-            | apm.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-        )
-        uid = 0x4D4F434B00000000 | (self.instance & 0xFFFF)  # "MOCK" + instance
-        return apm.MAVLink_autopilot_version_message(
-            caps,
-            FLIGHT_SW_VERSION,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            0x1209,
-            0x5740,
-            uid,
-            [0] * 18,
-        )
+        return messages.autopilot_version(self.instance)
 
     # ------------------------------------------------------------------ handlers
     def _on_heartbeat(self, link: Link, msg: Any) -> None:
@@ -771,57 +567,78 @@ class VehicleEndpoint:
             self.send(link, self._deferred.pop(0))
 
     def command(self, link: Link, cmd: int, p: tuple[float, ...], frame: int | None) -> Result:
-        """Run a MAV_CMD; ``frame`` is None for COMMAND_LONG.
+        """Run a MAV_CMD (one row of :attr:`commands`); ``frame`` is None for COMMAND_LONG.
 
         Requested messages go out after the COMMAND_ACK (ArduPilot queues them with
         ``send_message`` and sends the ACK first); MESSAGE_INTERVAL goes out before it.
         """
-        v = self.vehicle
-        if cmd == apm.MAV_CMD_COMPONENT_ARM_DISARM:
-            return v.command_arm_disarm(p[0], p[1])
-        if cmd == apm.MAV_CMD_NAV_TAKEOFF:
-            if frame is not None and frame not in (
-                Frame.GLOBAL_RELATIVE_ALT,
-                Frame.GLOBAL_RELATIVE_ALT_INT,
-            ):
-                return Result.DENIED
-            return v.takeoff(p[6])
-        if cmd == apm.MAV_CMD_NAV_LAND:
-            return v.land()
-        if cmd == apm.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return v.rtl()
-        if cmd == apm.MAV_CMD_DO_SET_MODE:
-            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-                return Result.FAILED
-            return self._set_mode_common(p[0], p[1])
-        if cmd == apm.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_message_interval(link, p[0], p[1])
-        if cmd == apm.MAV_CMD_GET_MESSAGE_INTERVAL:
-            if not math.isfinite(p[0]):
-                return Result.FAILED
-            mid = int(p[0])
-            iv = link.intervals_s.get(mid)
-            us = int(iv * 1e6) if iv else (-1 if mid in SENDABLE else 0)
-            self.send(link, apm.MAVLink_message_interval_message(mid & 0xFFFF, us))
-            return Result.ACCEPTED
-        if cmd == apm.MAV_CMD_REQUEST_MESSAGE:
-            if not math.isfinite(p[0]) or int(p[0]) not in SENDABLE:
-                return Result.FAILED
-            m = self.build(int(p[0]))
-            if m is None:
-                return Result.FAILED
-            self._deferred.append(m)
-            return Result.ACCEPTED
-        if cmd == apm.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            if p[0] == 1.0:
-                self._deferred.append(self.autopilot_version())
-            return Result.ACCEPTED
-        if cmd == apm.MAV_CMD_GET_HOME_POSITION:
-            self._deferred.append(self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
-            return Result.ACCEPTED
-        if cmd == apm.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+        handler = self.commands.get(cmd)
+        if handler is None:
             return Result.UNSUPPORTED
-        return Result.UNSUPPORTED
+        return handler(link, p, frame)
+
+    def _cmd_arm_disarm(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        return self.vehicle.command_arm_disarm(p[0], p[1])
+
+    def _cmd_takeoff(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        """Altitude in param 7; COMMAND_INT frames other than relative-alt are DENIED."""
+        if frame is not None and frame not in (
+            Frame.GLOBAL_RELATIVE_ALT,
+            Frame.GLOBAL_RELATIVE_ALT_INT,
+        ):
+            return Result.DENIED
+        return self.vehicle.takeoff(p[6])
+
+    def _cmd_land(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        return self.vehicle.land()
+
+    def _cmd_rtl(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        return self.vehicle.rtl()
+
+    def _cmd_set_mode(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return Result.FAILED
+        return self._set_mode_common(p[0], p[1])
+
+    def _cmd_set_message_interval(
+        self, link: Link, p: tuple[float, ...], frame: int | None
+    ) -> Result:
+        return self._set_message_interval(link, p[0], p[1])
+
+    def _cmd_get_message_interval(
+        self, link: Link, p: tuple[float, ...], frame: int | None
+    ) -> Result:
+        """MESSAGE_INTERVAL [µs]: −1 for a message we could send but do not, 0 for one we
+        never send."""
+        if not math.isfinite(p[0]):
+            return Result.FAILED
+        mid = int(p[0])
+        iv = link.intervals_s.get(mid)
+        us = int(iv * 1e6) if iv else (-1 if mid in SENDABLE else 0)
+        self.send(link, apm.MAVLink_message_interval_message(mid & 0xFFFF, us))
+        return Result.ACCEPTED
+
+    def _cmd_request_message(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
+        if not math.isfinite(p[0]) or int(p[0]) not in SENDABLE:
+            return Result.FAILED
+        m = self.build(int(p[0]))
+        if m is None:
+            return Result.FAILED
+        self._deferred.append(m)
+        return Result.ACCEPTED
+
+    def _cmd_request_autopilot_capabilities(
+        self, link: Link, p: tuple[float, ...], frame: int | None
+    ) -> Result:
+        if p[0] == 1.0:
+            self._deferred.append(self.autopilot_version())
+        return Result.ACCEPTED
+
+    def _cmd_get_home_position(
+        self, link: Link, p: tuple[float, ...], frame: int | None
+    ) -> Result:
+        self._deferred.append(self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
+        return Result.ACCEPTED
 
     def _set_message_interval(self, link: Link, msg_id_f: float, interval_us_f: float) -> Result:
         if not (math.isfinite(msg_id_f) and math.isfinite(interval_us_f)):
@@ -890,12 +707,6 @@ def _param_name(raw: Any) -> str:
     if isinstance(raw, bytes | bytearray):
         raw = raw.decode("ascii", errors="replace")
     return str(raw).split("\x00", 1)[0].strip()
-
-
-def _i16(x: float) -> int:
-    if not math.isfinite(x):
-        return 0
-    return max(-32768, min(32767, int(x)))
 
 
 __all__ = ["STREAMS", "Link", "LinkStats", "TargetOutcome", "VehicleEndpoint", "pack_message"]
