@@ -32,59 +32,14 @@ from pymavlink.dialects.v10 import ardupilotmega as apm1
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from sitl_mock import messages
-from sitl_mock.params import PARAM_ALIASES, PARAM_DEFS, PARAM_INDEX, ParamError, param_known
+from sitl_mock.param_protocol import ParamProtocol
 from sitl_mock.signing import VehicleSigning
-from sitl_mock.vehicle import Frame, Result, Severity, TargetOutcome, Vehicle
+from sitl_mock.streams import SENDABLE, STREAMS, Streams
+from sitl_mock.vehicle import Frame, Result, TargetOutcome, Vehicle
 
 COMPONENT_ID = 1
-MAX_STREAM_HZ = 50.0
 MAX_OUT_QUEUE = 4096
 MSG_ID_SET_MODE = 11
-
-# ArduCopter's stream groups (GCS_Mavlink.cpp STREAM_*_msgs), restricted to what we send
-STREAMS: dict[int, tuple[int, ...]] = {
-    apm.MAV_DATA_STREAM_RAW_SENSORS: (
-        apm.MAVLINK_MSG_ID_RAW_IMU,
-        apm.MAVLINK_MSG_ID_SCALED_PRESSURE,
-    ),
-    apm.MAV_DATA_STREAM_EXTENDED_STATUS: (
-        apm.MAVLINK_MSG_ID_SYS_STATUS,
-        apm.MAVLINK_MSG_ID_POWER_STATUS,
-        apm.MAVLINK_MSG_ID_MEMINFO,
-        apm.MAVLINK_MSG_ID_MISSION_CURRENT,
-        apm.MAVLINK_MSG_ID_GPS_RAW_INT,
-        apm.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
-    ),
-    apm.MAV_DATA_STREAM_POSITION: (
-        apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-        apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    ),
-    apm.MAV_DATA_STREAM_RC_CHANNELS: (
-        apm.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-        apm.MAVLINK_MSG_ID_RC_CHANNELS,
-    ),
-    apm.MAV_DATA_STREAM_RAW_CONTROLLER: (),
-    apm.MAV_DATA_STREAM_EXTRA1: (apm.MAVLINK_MSG_ID_ATTITUDE,),
-    apm.MAV_DATA_STREAM_EXTRA2: (apm.MAVLINK_MSG_ID_VFR_HUD,),
-    apm.MAV_DATA_STREAM_EXTRA3: (
-        apm.MAVLINK_MSG_ID_SYSTEM_TIME,
-        apm.MAVLINK_MSG_ID_WIND,
-        apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-        apm.MAVLINK_MSG_ID_VIBRATION,
-        apm.MAVLINK_MSG_ID_BATTERY_STATUS,
-        apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    ),
-}
-STREAM_OF: dict[int, int] = {m: s for s, ms in STREAMS.items() for m in ms}
-# messages that can be requested or scheduled but are in no stream group
-EXTRA_MESSAGES = (
-    apm.MAVLINK_MSG_ID_HEARTBEAT,
-    apm.MAVLINK_MSG_ID_HOME_POSITION,
-    apm.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-    apm.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-    apm.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-)
-SENDABLE: frozenset[int] = frozenset(STREAM_OF) | frozenset(EXTRA_MESSAGES)
 
 _V1_BASE_LEN: dict[int, int] = {i: c.unpacker.size for i, c in apm1.mavlink_map.items()}
 
@@ -132,10 +87,6 @@ def pack_message(msg: Any, mav: Any, v2: bool) -> bytes | None:
 CommandHandler = Callable[["Link", tuple[float, ...], "int | None"], Result]
 """A MAV_CMD: the link it came on, params 1..7, the COMMAND_INT frame (None: COMMAND_LONG)."""
 
-#: What building or packing a message raises for a value outside its wire range.
-_UNBUILDABLE = (struct.error, OverflowError, ValueError)
-
-
 class Link:
     """One MAVLink peer of a vehicle (a TCP client or the UDP output)."""
 
@@ -164,6 +115,12 @@ class Link:
         else:
             self.intervals_s[msg_id] = interval_s
             self.next_due_s[msg_id] = now_s
+
+    def lose(self) -> None:
+        """Count one outgoing message as lost; the peer sees a sequence gap, as on a real
+        link."""
+        self.stats.tx_lost += 1
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def reset_parser(self) -> None:
         sysid = self.mav.srcSystem
@@ -195,18 +152,19 @@ class VehicleEndpoint:
         """MAV_SYSID as read at boot; like ArduPilot, a change takes effect on restart."""
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, instance, 7]))
         self.link_drop_until_s = -1.0
-        self.heartbeat_drop_until_s = -1.0
         self._deferred: list[Any] = []
         self.boot_unix_us = 0
+        self.param_protocol = ParamProtocol(vehicle.params)
+        self.streams = Streams(vehicle, self.build, self.send)
         self.dispatch: dict[str, Callable[[Link, Any], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_MODE": self._on_set_mode,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
+            "PARAM_REQUEST_LIST": self._on_param,
+            "PARAM_REQUEST_READ": self._on_param,
+            "PARAM_SET": self._on_param,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
@@ -222,8 +180,8 @@ class VehicleEndpoint:
             apm.MAV_CMD_NAV_LAND: self._cmd_land,
             apm.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
             apm.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            apm.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            apm.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            apm.MAV_CMD_SET_MESSAGE_INTERVAL: self.streams.cmd_set_message_interval,
+            apm.MAV_CMD_GET_MESSAGE_INTERVAL: self.streams.cmd_get_message_interval,
             apm.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             apm.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_autopilot_capabilities,
             apm.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
@@ -323,13 +281,6 @@ class VehicleEndpoint:
         return None
 
     # ------------------------------------------------------------------ send
-    @staticmethod
-    def _lose(link: Link) -> None:
-        """Count one outgoing message as lost; the peer sees a sequence gap, as on a real
-        link."""
-        link.stats.tx_lost += 1
-        link.mav.seq = (link.mav.seq + 1) % 256
-
     def send(self, link: Link, msg: Any) -> None:
         if link.closed:
             return
@@ -337,7 +288,7 @@ class VehicleEndpoint:
             link.stats.tx_dropped += 1
             return
         if self._lost():
-            self._lose(link)
+            link.lose()
             return
         buf = pack_message(msg, link.mav, link.v2)
         if buf is None:
@@ -395,28 +346,7 @@ class VehicleEndpoint:
         if drop > 0.0:
             self.link_drop_until_s = self.now_s + drop
             p.set("SIM_LINK_DROP_S", 0.0)  # a one-shot trigger, like a button
-        hb_drop = p.get("SIM_HB_DROP_S")
-        if hb_drop > 0.0:
-            self.heartbeat_drop_until_s = self.now_s + hb_drop
-            p.set("SIM_HB_DROP_S", 0.0)
-        now = self.now_s
-        for link in list(self.links):
-            for msg_id, due in list(link.next_due_s.items()):
-                if now + 1e-9 < due:
-                    continue
-                interval = link.intervals_s[msg_id]
-                nxt = due + interval
-                link.next_due_s[msg_id] = nxt if nxt > now else now + interval
-                if msg_id == apm.MAVLINK_MSG_ID_HEARTBEAT and now < self.heartbeat_drop_until_s:
-                    self._lose(link)
-                    continue
-                try:
-                    m = self.build(msg_id)
-                    if m is not None:
-                        self.send(link, m)
-                except _UNBUILDABLE:
-                    # drop and count: one message must not stop the loop serving every vehicle
-                    link.stats.tx_unbuildable += 1
+        self.streams.tick(self.links)
         self.flush_delayed()
 
     # ------------------------------------------------------------------ builders
@@ -447,16 +377,8 @@ class VehicleEndpoint:
         return Result.FAILED
 
     def _on_request_data_stream(self, link: Link, msg: Any) -> None:
-        if not self._for_us(msg):
-            return
-        hz = 0.0 if msg.start_stop == 0 else min(float(msg.req_message_rate), MAX_STREAM_HZ)
-        ids = list(STREAMS) if msg.req_stream_id == apm.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
-        for sid in ids:
-            if sid not in STREAMS:
-                continue
-            link.stream_hz[sid] = hz
-            for mid in STREAMS[sid]:
-                link.set_interval(mid, 1.0 / hz if hz > 0 else None, self.now_s)
+        if self._for_us(msg):
+            self.streams.request_data_stream(link, msg)
 
     def _on_timesync(self, link: Link, msg: Any) -> None:
         if msg.tc1 != 0:
@@ -477,65 +399,14 @@ class VehicleEndpoint:
         if self._for_us(msg) and msg.chan3_raw != 65535:
             self.vehicle.rc_override(int(msg.chan3_raw))
 
-    # --- parameters
-    def param_value(self, index: int) -> Any:
-        d = PARAM_DEFS[index]
-        return apm.MAVLink_param_value_message(
-            d.name.encode(),
-            float(self.vehicle.params.get(d.name)),
-            int(d.ptype),
-            len(PARAM_DEFS),
-            index,
-        )
-
-    def alias_value(self, name: str) -> Any:
-        """PARAM_VALUE under an alias name (SYSID_THISMAV, PSC_D_ACC_P...), in the alias's
-        units. It is not one of the listed parameters, so its index is 65535 (MAVLink's
-        "no index"): a client that asked for it by name gets its answer under that name."""
-        d = PARAM_DEFS[PARAM_INDEX[PARAM_ALIASES[name].primary]]
-        return apm.MAVLink_param_value_message(
-            name.encode(),
-            float(self.vehicle.params.get(name)),
-            int(d.ptype),
-            len(PARAM_DEFS),
-            65535,
-        )
-
-    def _on_param_request_list(self, link: Link, msg: Any) -> None:
+    def _on_param(self, link: Link, msg: Any) -> None:
         if not self._for_us(msg):
             return
-        for i in range(len(PARAM_DEFS)):
-            self.send(link, self.param_value(i))
-
-    def _on_param_request_read(self, link: Link, msg: Any) -> None:
-        if not self._for_us(msg):
-            return
-        if msg.param_index >= 0:
-            if msg.param_index < len(PARAM_DEFS):
-                self.send(link, self.param_value(msg.param_index))
-            return
-        name = _param_name(msg.param_id)
-        if name in PARAM_INDEX:
-            self.send(link, self.param_value(PARAM_INDEX[name]))
-        elif name in PARAM_ALIASES:
-            self.send(link, self.alias_value(name))
-
-    def _on_param_set(self, link: Link, msg: Any) -> None:
-        if not self._for_us(msg):
-            return
-        name = _param_name(msg.param_id)
-        if not param_known(name):
-            return  # ArduPilot stays silent about unknown parameters
-        try:
-            self.vehicle.params.set(name, float(msg.param_value))
-        except ParamError:
-            return  # NaN/inf: ignored, like ArduPilot
-        # the new value goes to every link (ArduPilot broadcasts PARAM_VALUE on change); an
-        # alias is also confirmed under its own name to the link that used it
-        primary = PARAM_ALIASES[name].primary if name in PARAM_ALIASES else name
-        self.broadcast(self.param_value(PARAM_INDEX[primary]))
-        if name != primary:
-            self.send(link, self.alias_value(name))
+        reply = self.param_protocol.handle(msg)
+        for m in reply.to_all:
+            self.broadcast(m)
+        for m in reply.to_link:
+            self.send(link, m)
 
     # --- commands
     def _on_command_long(self, link: Link, msg: Any) -> None:
@@ -600,24 +471,6 @@ class VehicleEndpoint:
             return Result.FAILED
         return self._set_mode_common(p[0], p[1])
 
-    def _cmd_set_message_interval(
-        self, link: Link, p: tuple[float, ...], frame: int | None
-    ) -> Result:
-        return self._set_message_interval(link, p[0], p[1])
-
-    def _cmd_get_message_interval(
-        self, link: Link, p: tuple[float, ...], frame: int | None
-    ) -> Result:
-        """MESSAGE_INTERVAL [µs]: −1 for a message we could send but do not, 0 for one we
-        never send."""
-        if not math.isfinite(p[0]):
-            return Result.FAILED
-        mid = int(p[0])
-        iv = link.intervals_s.get(mid)
-        us = int(iv * 1e6) if iv else (-1 if mid in SENDABLE else 0)
-        self.send(link, apm.MAVLink_message_interval_message(mid & 0xFFFF, us))
-        return Result.ACCEPTED
-
     def _cmd_request_message(self, link: Link, p: tuple[float, ...], frame: int | None) -> Result:
         if not math.isfinite(p[0]) or int(p[0]) not in SENDABLE:
             return Result.FAILED
@@ -638,29 +491,6 @@ class VehicleEndpoint:
         self, link: Link, p: tuple[float, ...], frame: int | None
     ) -> Result:
         self._deferred.append(self.build(apm.MAVLINK_MSG_ID_HOME_POSITION))
-        return Result.ACCEPTED
-
-    def _set_message_interval(self, link: Link, msg_id_f: float, interval_us_f: float) -> Result:
-        if not (math.isfinite(msg_id_f) and math.isfinite(interval_us_f)):
-            return Result.FAILED
-        mid = int(msg_id_f)
-        if mid not in SENDABLE:
-            v = self.vehicle
-            v.send_text(Severity.INFO, f"No ap_message for mavlink id ({mid})")
-            return Result.DENIED
-        us = int(interval_us_f)
-        interval_s: float | None
-        if us == 0:
-            if mid == apm.MAVLINK_MSG_ID_HEARTBEAT:
-                interval_s = 1.0
-            else:
-                hz = link.stream_hz.get(STREAM_OF.get(mid, -1), 0.0)
-                interval_s = 1.0 / hz if hz > 0 else None
-        elif us < 0:
-            interval_s = None
-        else:
-            interval_s = min(max(us, 1000), 60_000_000) / 1e6
-        link.set_interval(mid, interval_s, self.now_s)
         return Result.ACCEPTED
 
     # --- GUIDED targets
@@ -703,10 +533,12 @@ class VehicleEndpoint:
         return {k: int(getattr(c, k)) for k in vars(c)}
 
 
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes | bytearray):
-        raw = raw.decode("ascii", errors="replace")
-    return str(raw).split("\x00", 1)[0].strip()
-
-
-__all__ = ["STREAMS", "Link", "LinkStats", "TargetOutcome", "VehicleEndpoint", "pack_message"]
+__all__ = [
+    "SENDABLE",
+    "STREAMS",
+    "Link",
+    "LinkStats",
+    "TargetOutcome",
+    "VehicleEndpoint",
+    "pack_message",
+]
