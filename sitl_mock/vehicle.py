@@ -44,14 +44,12 @@ from enum import IntEnum
 import numpy as np
 
 from sitl_mock import physics
+from sitl_mock.arming import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, Arming
 from sitl_mock.control import PosVelController, lean_angles
 from sitl_mock.derived import Derived, derive
 from sitl_mock.failsafe import GcsFailsafe, Transition, gcs_failsafe_response
 from sitl_mock.modes import (
-    MODES_ALLOWING_ARMING,
     MODES_REQUIRING_POSITION,
-    MODES_WITH_TAKEOFF,
-    PILOT_MODES,
     PILOT_SHAPED_MODES,
     Demand,
     FlightModes,
@@ -80,9 +78,6 @@ from sitl_mock.setpoints import (
 )
 from sitl_mock.vertical import PosControlU
 
-FORCE_ARM_MAGIC = 2989.0
-FORCE_DISARM_MAGIC = 21196.0
-LAND_DETECT_S = 1.0
 RC_OVERRIDE_TIMEOUT_S = 3.0
 
 
@@ -168,11 +163,8 @@ class Vehicle:
         self.sensors = Sensors(np.random.default_rng(sensor_seed))
         self.time_s = 0.0
         self.state = physics.State()
-        self.armed = False
+        self.arming = Arming(params)
         self.mode = Mode.STABILIZE
-        self.land_complete = True
-        self._landed_timer_s = 0.0
-        self._disarm_timer_s = 0.0
         self.target = GuidedTarget()
         self.ctrl = PosVelController()
         """Horizontal position/velocity loops (the vertical axis is ``zctl``)."""
@@ -233,6 +225,15 @@ class Vehicle:
         if self.failsafe_gcs:
             return SystemStatus.CRITICAL
         return SystemStatus.ACTIVE if self.armed else SystemStatus.STANDBY
+
+    @property
+    def armed(self) -> bool:
+        return self.arming.armed
+
+    @property
+    def land_complete(self) -> bool:
+        """ArduCopter's ap.land_complete: on the ground, by the land detector."""
+        return self.arming.land_complete
 
     @property
     def flying(self) -> bool:
@@ -299,29 +300,14 @@ class Vehicle:
         self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
         self._init_z()
 
-    def _prearm_failure(self) -> str | None:
-        if self.params.get("ARMING_CHECK") == 0:
-            return None
-        if not self.ekf_ready:
-            if self.mode in MODES_REQUIRING_POSITION:
-                return "PreArm: Need Position Estimate"
-            return "PreArm: EKF attitude is bad"
-        return None
-
     def arm(self, force: bool = False) -> Result:
+        """Arm (``force``: skip the pre-arm checks); home is where the vehicle is."""
         if self.armed:
             return Result.ACCEPTED
-        if self.mode not in MODES_ALLOWING_ARMING:
-            self.send_text(Severity.CRITICAL, "Arm: Mode not armable")
+        refusal = self.arming.arm(self.mode, self.ekf_ready, force)
+        if refusal is not None:
+            self.send_text(Severity.CRITICAL, refusal)
             return Result.FAILED
-        if not force:
-            failure = self._prearm_failure()
-            if failure is not None:
-                self.send_text(Severity.CRITICAL, failure)
-                return Result.FAILED
-        self.armed = True
-        self.land_complete = True
-        self._disarm_timer_s = 0.0
         self.home_ned_m = self.state.pos_ned_m
         self.ctrl.reset(self.state.pos_ned_m, self.state.vel_ned_m_s, keep_integrator=False)
         self.motors.reset(0.0)
@@ -333,11 +319,10 @@ class Vehicle:
     def disarm(self, force: bool = False, reason: str = "") -> Result:
         if not self.armed:
             return Result.ACCEPTED
-        if not force and not self.land_complete:
-            self.send_text(Severity.CRITICAL, "Disarm: vehicle is flying")
+        refusal = self.arming.disarm(force, self.state.on_ground)
+        if refusal is not None:
+            self.send_text(Severity.CRITICAL, refusal)
             return Result.FAILED
-        self.armed = False
-        self.land_complete = self.state.on_ground
         self.propulsion.disarmed()
         if reason:
             self.send_text(Severity.INFO, f"Disarming motors: {reason}")
@@ -354,12 +339,8 @@ class Vehicle:
         """NAV_TAKEOFF to ``alt_m`` above home."""
         if not math.isfinite(alt_m):
             return Result.DENIED
-        if not self.armed or not self.land_complete or self.mode not in MODES_WITH_TAKEOFF:
+        if not self.arming.takeoff(self.mode, alt_m, self.state.altitude_m):
             return Result.FAILED
-        if alt_m <= self.state.altitude_m:
-            return Result.FAILED
-        self.land_complete = False
-        self._landed_timer_s = 0.0
         s = self.state
         self.ctrl.reset(s.pos_ned_m, (0.0, 0.0, 0.0))
         # the motors are spooled up to the hover throttle as the climb starts (the mock skips
@@ -583,29 +564,13 @@ class Vehicle:
         self.motors.reset(0.0)
         self.zctl.throttle_in = 0.0
         cmd = physics.Command(thrust_n=self.propulsion.idle_thrust(d), yaw_rad=self.state.yaw_rad)
-        if self.mode in PILOT_MODES and self.rc_throttle_pwm > 1600:
-            self.land_complete = False
+        landing = self.modes.landing(self.mode)
+        g = self.arming.on_ground(self.mode, self.rc_throttle_pwm, landing, dt)
+        if g.lift_off:
             self._init_z(throttle=self.motors.hover)
-        self._disarm_timer_s += dt
-        delay = self.params.get("DISARM_DELAY")
-        if self.modes.landing(self.mode):
-            self.disarm(force=True, reason="landed")
-        elif delay > 0 and self._disarm_timer_s >= delay:
-            self.disarm(force=True, reason="auto-disarm")
+        if g.disarm_reason is not None:
+            self.disarm(force=True, reason=g.disarm_reason)
         return cmd
-
-    def _detect_landing(self, descending: bool, dt: float) -> None:
-        """The land detector: on the ground and not pushing up for LAND_DETECT_S."""
-        if self.armed and not self.land_complete:
-            if self.state.on_ground and descending and self.target.kind != TargetKind.TAKEOFF:
-                self._landed_timer_s += dt
-                if self._landed_timer_s >= LAND_DETECT_S:
-                    self.land_complete = True
-                    self._disarm_timer_s = 0.0
-            else:
-                self._landed_timer_s = 0.0
-        elif not self.armed:
-            self.land_complete = True
 
     def step(self, dt: float) -> None:
         """Advance autopilot and airframe by ``dt`` simulated seconds."""
@@ -619,7 +584,7 @@ class Vehicle:
         elif self.land_complete:
             cmd = self._on_ground(d, dt)
         else:
-            self._disarm_timer_s = 0.0
+            self.arming.in_flight()
             cmd, descending = self._flight_command(dt)
             t = self.target
             manual = self.mode == Mode.STABILIZE or (
@@ -631,7 +596,8 @@ class Vehicle:
         if self.armed and not self.land_complete:
             learn = int(self.params.get("MOT_HOVER_LEARN"))
             self.propulsion.learn_hover(self.time_s, dt, self.state, learn, manual)
-        self._detect_landing(descending, dt)
+        taking_off = self.target.kind == TargetKind.TAKEOFF
+        self.arming.detect_landing(self.state.on_ground, descending, taking_off, dt)
 
     # ------------------------------------------------------------------ telemetry
     def telemetry(self) -> Telemetry:
