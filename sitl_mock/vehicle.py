@@ -38,26 +38,18 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 
 from sitl_mock import physics
 from sitl_mock.arming import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC, Arming
-from sitl_mock.control import PosVelController, lean_angles
 from sitl_mock.derived import Derived, derive
 from sitl_mock.failsafe import GcsFailsafe, Transition, gcs_failsafe_response
-from sitl_mock.modes import (
-    MODES_REQUIRING_POSITION,
-    PILOT_SHAPED_MODES,
-    Demand,
-    FlightModes,
-    Mode,
-    ModeInput,
-)
+from sitl_mock.flight_control import FlightControl
+from sitl_mock.modes import MODES_REQUIRING_POSITION, Mode
 from sitl_mock.params import ParamStore
-from sitl_mock.propulsion import Propulsion
 from sitl_mock.sensors import Sensors, Telemetry
 from sitl_mock.setpoints import (
     Frame,
@@ -76,7 +68,6 @@ from sitl_mock.setpoints import (
     ned_to_global,
     time_out,
 )
-from sitl_mock.vertical import PosControlU
 
 RC_OVERRIDE_TIMEOUT_S = 3.0
 
@@ -166,14 +157,12 @@ class Vehicle:
         self.arming = Arming(params)
         self.mode = Mode.STABILIZE
         self.target = GuidedTarget()
-        self.ctrl = PosVelController()
-        """Horizontal position/velocity loops (the vertical axis is ``zctl``)."""
-        self.zctl = PosControlU()
-        """ArduCopter's vertical position controller (AC_PosControl U axis)."""
-        self.modes = FlightModes(params, self.ctrl, self.zctl)
-        self.propulsion = Propulsion(params, self.zctl)
-        self.motors = self.propulsion.motors
-        self._zlim: tuple[float, float, float] | None = None
+        self.loops = FlightControl(params, self.sensors)
+        self.ctrl = self.loops.ctrl
+        self.zctl = self.loops.zctl
+        self.modes = self.loops.modes
+        self.propulsion = self.loops.propulsion
+        self.motors = self.loops.motors
         self.last_cmd = physics.Command()
         self.outbox: deque[tuple[Severity, str]] = deque(maxlen=64)
         self.counters = Counters()
@@ -187,10 +176,7 @@ class Vehicle:
     def _derive(self) -> Derived:
         """The parameters' values, and the gains handed to the loops that hold them."""
         d = derive(self.params)
-        self.ctrl.gains = replace(self.ctrl.gains, kp_pos_xy=d.pos_xy_p, kp_vel_xy=d.vel_xy_p)
-        self.zctl.configure(d.vertical)
-        self._zlim = None  # re-apply the shaping limits (the jerk cap depends on the gains)
-        self.propulsion.take_param(d.hover_param)
+        self.loops.configure(d)
         return d
 
     @property
@@ -271,21 +257,10 @@ class Vehicle:
         self._enter_mode(mode)
         return Result.ACCEPTED
 
-    def _init_z(self, throttle: float | None = None) -> None:
-        """AC_PosControl::init_U_controller at the vehicle's state: a flight mode or a GUIDED
-        sub-mode starts (ModeGuided::pva_control_start), or a takeoff begins. ``throttle``
-        is the throttle to continue from (default: the last one asked for)."""
-        s = self.state
-        thr = self.zctl.throttle_in if throttle is None else throttle
-        self.zctl.init(
-            s.altitude_m, -s.vel_ned_m_s[2], self.accel_up_meas_m_s2, thr, self.motors.hover
-        )
-
     def _enter_mode(self, mode: Mode) -> None:
         self.mode = mode
         s = self.state
-        self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
-        self._init_z()
+        self.loops.restart(s)
         self.target = GuidedTarget(updated_s=self.time_s)
         if mode == Mode.GUIDED:
             self._guided_hold()
@@ -297,8 +272,7 @@ class Vehicle:
         self.target = GuidedTarget(
             kind=TargetKind.VEL, vel_ned_m_s=(0.0, 0.0, 0.0), updated_s=self.time_s, timed_out=True
         )
-        self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
-        self._init_z()
+        self.loops.restart(s)
 
     def arm(self, force: bool = False) -> Result:
         """Arm (``force``: skip the pre-arm checks); home is where the vehicle is."""
@@ -311,7 +285,7 @@ class Vehicle:
         self.home_ned_m = self.state.pos_ned_m
         self.ctrl.reset(self.state.pos_ned_m, self.state.vel_ned_m_s, keep_integrator=False)
         self.motors.reset(0.0)
-        self._init_z(throttle=0.0)
+        self.loops.init_z(self.state, throttle=0.0)
         if self.mode == Mode.GUIDED:
             self._guided_hold()
         return Result.ACCEPTED
@@ -345,7 +319,7 @@ class Vehicle:
         self.ctrl.reset(s.pos_ned_m, (0.0, 0.0, 0.0))
         # the motors are spooled up to the hover throttle as the climb starts (the mock skips
         # ArduCopter's spool-up sequence)
-        self._init_z(throttle=self.motors.hover)
+        self.loops.init_z(s, throttle=self.motors.hover)
         home_d = self.home_ned_m[2]
         self.target = GuidedTarget(
             kind=TargetKind.TAKEOFF,
@@ -387,9 +361,7 @@ class Vehicle:
         if prev_kind != decoded.kind:
             # a new sub-mode: ModeGuided::*_control_start → pva_control_start → init_U_controller
             # (a timed-out acceleration target is still the Accel sub-mode: no restart)
-            s = self.state
-            self.ctrl.reset(s.pos_ned_m, s.vel_ned_m_s)
-            self._init_z()
+            self.loops.restart(self.state)
         return self.counters.count(TargetOutcome.ACCEPTED)
 
     def set_position_target(
@@ -493,7 +465,7 @@ class Vehicle:
             if lapse == Lapse.HORIZONTAL:
                 self.ctrl.reset(self.state.pos_ned_m, self.state.vel_ned_m_s)
             elif lapse == Lapse.VERTICAL:
-                self._init_z()
+                self.loops.init_z(self.state)
         self._check_gcs_failsafe()
 
     def _check_gcs_failsafe(self) -> None:
@@ -518,56 +490,14 @@ class Vehicle:
             if r.mode is not None:
                 self._enter_mode(r.mode)
 
-    def _flight_command(self, dt: float) -> tuple[physics.Command, bool]:
-        """Inner-loop command for this step and whether the vehicle is trying to descend:
-        the mode's demand, then the throttle path to the rotors."""
-        d = self.derived
-        zlim = d.z_pilot if self.mode in PILOT_SHAPED_MODES else d.z_auto
-        if zlim != self._zlim:
-            self.zctl.set_limits(*zlim)
-            self._zlim = zlim
-        demand = self.modes.demand(
-            self.mode,
-            ModeInput(
-                dt=dt,
-                state=self.state,
-                target=self.target,
-                limits=d.limits,
-                home_ned_m=self.home_ned_m,
-                rc_throttle_pwm=self.rc_throttle_pwm,
-                hover=self.motors.hover,
-                pilot_up_m_s=d.pilot_up_m_s,
-                pilot_dn_m_s=d.pilot_dn_m_s,
-            ),
-        )
-        return self._actuate(demand, d, dt)
-
-    def _actuate(self, demand: Demand, d: Derived, dt: float) -> tuple[physics.Command, bool]:
-        """Lean angles from the demanded acceleration, throttle from ``zctl`` (or the mode's
-        own), the motors' throttle path and thrust curve → the airframe's command."""
-        s = self.state
-        g = d.phys.gravity_m_s2
-        yaw_cmd = s.yaw_rad if demand.yaw_rad is None else demand.yaw_rad
-        if demand.attitude is None:
-            roll, pitch = lean_angles(demand.accel_ne, yaw_cmd, g, d.limits.angle_max_rad)
-        else:
-            roll, pitch = demand.attitude
-        thrust, descending = self.propulsion.throttle_path(
-            demand.throttle, roll, pitch, s, self.accel_up_meas_m_s2, d, dt
-        )
-        cmd = physics.Command(thrust_n=thrust, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw_cmd)
-        return cmd, descending
-
     def _on_ground(self, d: Derived, dt: float) -> physics.Command:
         """Armed and landed: motors at MOT_SPIN_ARM (no lift); a pilot mode lifts off with the
         stick above mid; touchdown in a landing mode, or DISARM_DELAY s landed, disarms."""
-        self.motors.reset(0.0)
-        self.zctl.throttle_in = 0.0
-        cmd = physics.Command(thrust_n=self.propulsion.idle_thrust(d), yaw_rad=self.state.yaw_rad)
+        cmd = self.loops.idle(self.state, d)
         landing = self.modes.landing(self.mode)
         g = self.arming.on_ground(self.mode, self.rc_throttle_pwm, landing, dt)
         if g.lift_off:
-            self._init_z(throttle=self.motors.hover)
+            self.loops.init_z(self.state, throttle=self.motors.hover)
         if g.disarm_reason is not None:
             self.disarm(force=True, reason=g.disarm_reason)
         return cmd
@@ -585,7 +515,9 @@ class Vehicle:
             cmd = self._on_ground(d, dt)
         else:
             self.arming.in_flight()
-            cmd, descending = self._flight_command(dt)
+            cmd, descending = self.loops.command(
+                self.mode, self.state, self.target, self.home_ned_m, self.rc_throttle_pwm, d, dt
+            )
             t = self.target
             manual = self.mode == Mode.STABILIZE or (
                 self.mode == Mode.GUIDED and t.kind == TargetKind.ANGLE and t.use_thrust
