@@ -50,6 +50,7 @@ from sitl_mock.failsafe import GcsFailsafe, Transition, gcs_failsafe_response
 from sitl_mock.flight_control import FlightControl
 from sitl_mock.modes import MODES_REQUIRING_POSITION, Mode
 from sitl_mock.params import ParamStore
+from sitl_mock.rc import RcThrottle
 from sitl_mock.sensors import Sensors, Telemetry
 from sitl_mock.setpoints import (
     Frame,
@@ -68,8 +69,6 @@ from sitl_mock.setpoints import (
     ned_to_global,
     time_out,
 )
-
-RC_OVERRIDE_TIMEOUT_S = 3.0
 
 
 class Result(IntEnum):
@@ -133,10 +132,10 @@ class Vehicle:
     """One simulated ArduCopter. Time is simulated seconds since boot, advanced by ``step``.
 
     It owns its parts and runs them in ArduCopter's order each step: timers (GUID_TIMEOUT, RC
-    override, GCS failsafe), the flight mode's demand (:class:`FlightModes`), the throttle path
-    to the rotors, the airframe (:mod:`physics`), the IMU, hover learning and the land
-    detector. Targets are decoded by :mod:`sitl_mock.setpoints`, parameters by
-    :mod:`sitl_mock.derived`; here they are applied."""
+    override, GCS failsafe), the loops from mode to rotors (:class:`FlightControl`), the
+    airframe (:mod:`physics`), the IMU, hover learning and the land detector (:class:`Arming`).
+    Targets are decoded by :mod:`sitl_mock.setpoints`, parameters by :mod:`sitl_mock.derived`;
+    here they are applied."""
 
     def __init__(
         self,
@@ -167,8 +166,7 @@ class Vehicle:
         self.outbox: deque[tuple[Severity, str]] = deque(maxlen=64)
         self.counters = Counters()
         self.gcs = GcsFailsafe()
-        self.rc_throttle_pwm = 1000
-        self._rc_override_s: float | None = None
+        self.rc = RcThrottle()
         self.home_ned_m: Vec3 = (0.0, 0.0, 0.0)
         self._d = self._derive()
 
@@ -342,12 +340,11 @@ class Vehicle:
 
     def rc_override(self, throttle_pwm: int) -> None:
         """RC_CHANNELS_OVERRIDE for channel 3 (0 releases, 65535 ignores)."""
-        if throttle_pwm == 0:
-            self._rc_override_s = None
-            self.rc_throttle_pwm = 1000
-        elif 800 <= throttle_pwm <= 2200:
-            self.rc_throttle_pwm = throttle_pwm
-            self._rc_override_s = self.time_s
+        self.rc.override(throttle_pwm, self.time_s)
+
+    @property
+    def rc_throttle_pwm(self) -> int:
+        return self.rc.pwm
 
     # ------------------------------------------------------------------ GUIDED targets
     def _take_target(self, decoded: GuidedTarget | Rejected) -> TargetOutcome:
@@ -452,12 +449,7 @@ class Vehicle:
     # ------------------------------------------------------------------ simulation
     def _update_timers(self) -> None:
         """RC override release, GUID_TIMEOUT, GCS failsafe."""
-        if (
-            self._rc_override_s is not None
-            and self.time_s - self._rc_override_s > RC_OVERRIDE_TIMEOUT_S
-        ):
-            self._rc_override_s = None
-            self.rc_throttle_pwm = 1000
+        self.rc.update(self.time_s)
         t = self.target
         if self.mode == Mode.GUIDED and expires(t, self.time_s, self.params.get("GUID_TIMEOUT")):
             self.counters.guided_timeouts += 1
