@@ -153,60 +153,86 @@ def simulate(cfg: SwarmConfig, seed: int, duration_s: float, physics_hz: float =
     unknown = ({*params} | {c.agent for c in changes}) - {a.id for a in cfg.agents}
     if unknown:
         raise ValueError(f"no such agent: {', '.join(sorted(unknown))}")
-    pending = sorted(changes, key=lambda c: c.t_s)
-    physics_dt = 1.0 / physics_hz
-    period = cfg.timing.period_s
-    sub = max(1, round(period / physics_dt))
-    now = [0.0]
-
-    def clock() -> float:
-        return now[0]
-
-    vehicles = []
-    for i, me in enumerate(cfg.agents):
-        v = _vehicle(seed, i, physics_dt, params.get(me.id, {}))
-        if v.takeoff(cfg.limits.start_altitude_m + me.offset_m) != Result.ACCEPTED:
-            raise RuntimeError(f"{me.id}: the mock refused the take-off")
-        vehicles.append(v)
-    for _ in range(round(CLIMB_S / physics_dt)):
-        for v in vehicles:
-            v.step(physics_dt)
-        now[0] += physics_dt
-    agents: list[_Agent] = []
+    sim = _Sim(cfg, 1.0 / physics_hz)
+    vehicles = sim.take_off(seed, params)
     with tempfile.TemporaryDirectory(prefix="swarmsim-") as tmp:
-        for me, v in zip(cfg.agents, vehicles, strict=True):
+        agents = sim.start_agents(vehicles, Path(tmp))
+        t0 = sim.now
+        sim.fly(agents, duration_s, sorted(changes, key=lambda c: c.t_s))
+    return {"seed": seed, "duration_s": duration_s,
+            "followers": {a.me.id: _summary(a, t0) for a in agents if a.me.role != "leader"}}
+
+
+class _Sim:
+    """The simulated clock and the three phases of a flight: take-off, the agents' start,
+    formation flight."""
+
+    def __init__(self, cfg: SwarmConfig, physics_dt: float) -> None:
+        self.cfg, self.physics_dt = cfg, physics_dt
+        self.now = 0.0
+
+    def clock(self) -> float:
+        return self.now
+
+    def advance(self, vehicles: Sequence[Vehicle], seconds: float) -> None:
+        for _ in range(max(1, round(seconds / self.physics_dt))):
+            for v in vehicles:
+                v.step(self.physics_dt)
+            self.now += self.physics_dt
+
+    def take_off(self, seed: int, params: Mapping[str, Mapping[str, float]]) -> list[Vehicle]:
+        """Every vehicle armed in GUIDED and climbed for :data:`CLIMB_S` to its start altitude
+        (as ``swarm agent``'s flight preparation leaves it)."""
+        vehicles = []
+        for i, me in enumerate(self.cfg.agents):
+            v = _vehicle(seed, i, self.physics_dt, params.get(me.id, {}))
+            if v.takeoff(self.cfg.limits.start_altitude_m + me.offset_m) != Result.ACCEPTED:
+                raise RuntimeError(f"{me.id}: the mock refused the take-off")
+            vehicles.append(v)
+        self.advance(vehicles, CLIMB_S)
+        return vehicles
+
+    def start_agents(self, vehicles: Sequence[Vehicle], state_dir: Path) -> list[_Agent]:
+        """Each agent's flight as its process builds it once airborne (gain store in
+        ``state_dir``), its run-log records kept in memory."""
+        agents = []
+        for me, v in zip(self.cfg.agents, vehicles, strict=True):
             recs: list[tuple[str, float, dict[str, Any]]] = []
 
             def write(kind: str, _recs: list = recs, **fields: Any) -> None:
-                _recs.append((kind, now[0], fields))
+                _recs.append((kind, self.now, fields))
 
-            builder = FlightBuilder(cfg, me, GainStore(Path(tmp) / me.id, me.id), clock,
-                                    lambda s: None, write, worker_class=InlineLearnerWorker)
+            builder = FlightBuilder(self.cfg, me, GainStore(state_dir / me.id, me.id),
+                                    self.clock, lambda s: None, write,
+                                    worker_class=InlineLearnerWorker)
             pos = _position(v)
             tick, worker = builder.build(VerticalState(pos.altitude_m, pos.climb_rate_mps),
-                                         _envelope(cfg, v.params), (pos.north_m, pos.east_m))
+                                         _envelope(self.cfg, v.params),
+                                         (pos.north_m, pos.east_m))
             agents.append(_Agent(me, v, tick, worker, recs))
-        t0 = now[0]
+        return agents
+
+    def fly(self, agents: Sequence[_Agent], duration_s: float,
+            pending: list[ParamChange]) -> None:
+        """Tick every agent each period (the states one publishes reach the others at the
+        next tick), apply the parameter changes when due, step the vehicles in between."""
+        t0, period = self.now, self.cfg.timing.period_s
         latest: dict[str, tuple[_Message, float]] = {}
         alive = frozenset(a.me.id for a in agents)
         by_id = {a.me.id: a for a in agents}
+        vehicles = [a.vehicle for a in agents]
         for _ in range(round(duration_s / period)):
-            while pending and now[0] - t0 >= pending[0].t_s:
+            while pending and self.now - t0 >= pending[0].t_s:
                 c = pending.pop(0)
                 by_id[c.agent].vehicle.params.set(c.name, c.value)
-            published = {}
+            published: dict[str, tuple[_Message, float]] = {}
             for a in agents:
-                published.update(_step(a, now[0], period, latest, alive))
+                published.update(_step(a, self.now, period, latest, alive))
             latest.update(published)
-            for _ in range(sub):
-                for a in agents:
-                    a.vehicle.step(physics_dt)
-                now[0] += physics_dt
+            self.advance(vehicles, period)
         for a in agents:
             if a.worker is not None:
                 a.worker.close()
-    return {"seed": seed, "duration_s": duration_s,
-            "followers": {a.me.id: _summary(a, t0) for a in agents if a.me.role != "leader"}}
 
 
 def _step(a: _Agent, now: float, period: float, latest: dict[str, tuple[_Message, float]],
@@ -244,27 +270,37 @@ def _step(a: _Agent, now: float, period: float, latest: dict[str, tuple[_Message
 
 
 def _summary(a: _Agent, t0: float) -> dict[str, Any]:
-    gains = [f for kind, _, f in a.records if kind == "gain"]
+    lag = next((f for kind, _, f in a.records if kind == "lag_identified"), None)
+    return {
+        "plant_changes": [round(t - t0, 2) for kind, t, _ in a.records if kind == "plant_change"],
+        **_gain_figures([f for kind, _, f in a.records if kind == "gain"]),
+        **_formation_figures([f for kind, t, f in a.records
+                              if kind == "telemetry" and t - t0 >= SETTLE_S]),
+        "lag_s": lag["tau_s"] if lag else None,
+    }
+
+
+def _gain_figures(gains: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Updates accepted, the first one's time, rejections by reason, the gain flown last."""
     accepted = [g for g in gains if g["accepted"]]
     rejected: dict[str, int] = {}
     for g in gains:
         if not g["accepted"]:
             rejected[g["reason"]] = rejected.get(g["reason"], 0) + 1
-    tel = [f for kind, t, f in a.records if kind == "telemetry" and t - t0 >= SETTLE_S]
+    flown = [g["new_K"] for g in accepted] or [g["old_K"] for g in gains[:1]] or [[]]
+    K = flown[-1]
+    return {"updates_accepted": len(accepted),
+            "first_update_s": round(accepted[0]["t_s"], 2) if accepted else None,
+            "rejected": dict(sorted(rejected.items())), "K": [round(k, 4) for k in K]}
+
+
+def _formation_figures(tel: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Formation RMS [cm] and the lowest altitude [m] over the telemetry records given."""
+    if not tel:
+        return {"formation_rms_cm": None, "lowest_altitude_m": None}
     err = [f["formation_error_m"] for f in tel]
-    lag = next((f for kind, _, f in a.records if kind == "lag_identified"), None)
-    return {
-        "plant_changes": [round(t - t0, 2) for kind, t, _ in a.records if kind == "plant_change"],
-        "updates_accepted": len(accepted),
-        "first_update_s": round(accepted[0]["t_s"], 2) if accepted else None,
-        "rejected": dict(sorted(rejected.items())),
-        "formation_rms_cm": round(100 * math.sqrt(sum(e * e for e in err) / len(err)), 3)
-        if err else None,
-        "lowest_altitude_m": round(min(f["altitude_m"] for f in tel), 3) if tel else None,
-        "lag_s": lag["tau_s"] if lag else None,
-        "K": [round(k, 4) for k in (accepted[-1]["new_K"] if accepted else gains[0]["old_K"]
-                                    if gains else [])],
-    }
+    return {"formation_rms_cm": round(100 * math.sqrt(sum(e * e for e in err) / len(err)), 3),
+            "lowest_altitude_m": round(min(f["altitude_m"] for f in tel), 3)}
 
 
 def _one(args: tuple[str, int, float, dict[str, dict[str, float]], list[ParamChange]]
