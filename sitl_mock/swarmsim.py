@@ -46,6 +46,7 @@ from swarm_service.bus.codec import Role, State
 from swarm_service.config import AgentConfig, SwarmConfig
 from swarm_service.errors import ConfigError
 from swarm_service.mavlink.profiles import ARDUCOPTER_GUIDED
+from swarm_service.mavlink.telemetry import LocalPosition
 
 ACCEL_ONLY = 3135
 """SET_POSITION_TARGET_LOCAL_NED type_mask of the agent's acceleration-only target."""
@@ -53,16 +54,6 @@ SETTLE_S = 10.0
 """Seconds after the agents start that the formation RMS leaves out (their first approach)."""
 CLIMB_S = 15.0
 """Seconds the vehicles climb to their start altitude before the agents start."""
-
-
-@dataclass(frozen=True)
-class _Position:
-    north_m: float
-    east_m: float
-    altitude_m: float
-    v_north_mps: float
-    v_east_mps: float
-    climb_rate_mps: float
 
 
 @dataclass(frozen=True)
@@ -107,10 +98,12 @@ def _vehicle(seed: int, instance: int, physics_dt: float,
     return v
 
 
-def _position(v: Vehicle) -> _Position:
+def _position(v: Vehicle, sysid: int) -> LocalPosition:
+    """What the vehicle's LOCAL_POSITION_NED would say now, as the agent's link decodes it."""
     t = v.telemetry()
-    return _Position(t.pos_ned_m[0], t.pos_ned_m[1], -t.pos_ned_m[2], t.vel_ned_m_s[0],
-                     t.vel_ned_m_s[1], -t.vel_ned_m_s[2])
+    return LocalPosition(sysid, 1, t.time_boot_ms / 1e3, t.pos_ned_m[0], t.pos_ned_m[1],
+                         -t.pos_ned_m[2], t.vel_ned_m_s[0], t.vel_ned_m_s[1],
+                         -t.vel_ned_m_s[2])
 
 
 def _envelope(cfg: SwarmConfig, params: ParamStore) -> VerticalEnvelope:
@@ -205,7 +198,7 @@ class _Sim:
             builder = FlightBuilder(self.cfg, me, GainStore(state_dir / me.id, me.id),
                                     self.clock, lambda s: None, write,
                                     worker_class=InlineLearnerWorker)
-            pos = _position(v)
+            pos = _position(v, me.sysid)
             tick, worker = builder.build(VerticalState(pos.altitude_m, pos.climb_rate_mps),
                                          _envelope(self.cfg, v.params),
                                          (pos.north_m, pos.east_m))
@@ -241,7 +234,7 @@ def _step(a: _Agent, now: float, period: float, latest: dict[str, tuple[_Message
     neighbours = {s: (m, now - t) for s, (m, t) in latest.items() if s != a.me.id}
     out = a.tick.step(TickInputs(
         now_s=now, wall_s=now, dt_s=period, skipped_before=0, lateness_s=0.0,
-        position=_position(a.vehicle), position_age_s=0.0,
+        position=_position(a.vehicle, a.me.sysid), position_age_s=0.0,
         heartbeat=_Heartbeat(a.vehicle.armed, "GUIDED"), heartbeat_age_s=0.0,
         guided=a.vehicle.mode == Mode.GUIDED, neighbours=neighbours, alive=alive,
         learner=a.learner))
