@@ -88,6 +88,11 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--from", dest="from_file", metavar="FILE",
                    help="measure nothing: re-derive and print a saved --output document")
 
+    sm = sub.add_parser("sim", add_help=False,
+                        help="the swarm on simulated time against the mock's vehicles "
+                             "(seeded, ~10x real time; `swarm sim --help`)")
+    sm.add_argument("sim_args", nargs=argparse.REMAINDER)
+
     rp = sub.add_parser("report", help="render the summary and plots of a run folder again")
     rp.add_argument("run_dir", metavar="RUN_DIR")
     rp.add_argument("--json", action="store_true")
@@ -132,7 +137,18 @@ def _agent(args: argparse.Namespace) -> int:
     return run_agent(cfg, opts)
 
 
+def _sim(argv: Sequence[str]) -> int:
+    """``swarm sim``: the simulation lives with the mock (its vehicles) and runs as its own
+    module, so that nothing in swarm_service imports sitl_mock; its flags are its own."""
+    import subprocess
+
+    return subprocess.call([sys.executable, "-m", "sitl_mock.simcli", *argv])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim"]:  # before argparse, which would take the flags as its own
+        return _sim(argv[1:])
     args = _build_parser().parse_args(argv)
     try:
         if args.cmd == "reproduce":

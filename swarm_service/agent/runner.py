@@ -41,7 +41,7 @@ from swarm_service.agent.design import (  # noqa: F401  (re-exported: the builde
 )
 from swarm_service.agent.envelope import VerticalEnvelope
 from swarm_service.agent.gainstore import GainStore
-from swarm_service.agent.learning import LearnerResults, LearnerWorker
+from swarm_service.agent.learning import LearnerResults, LearnerWorker, learner_counters
 from swarm_service.agent.loop import FixedRateLoop, TickInfo
 from swarm_service.agent.ports import Clock, SwarmPort, VehiclePort
 from swarm_service.agent.readiness import notify_ready
@@ -440,14 +440,8 @@ class Agent:
                 **(self.tick.counters() if self.tick is not None else {})}
 
     def _shell_counters(self) -> dict[str, Any]:
-        w = self._worker_snapshot()
         st = self.loop.stats
-        return {"deadline_misses": int(w.get("deadline_misses", 0)),
-                "gain_updates_accepted": int(w.get("accepted", 0)),
-                "rejected_by_reason": dict(w.get("rejected", {})),
-                "learner_frozen": bool(w.get("frozen", False)),
-                "learner_error": str(w.get("error", "")),
-                "gain_save_errors": int(w.get("save_errors", 0)),
+        return {**learner_counters(self._worker_snapshot()),
                 "log_write_errors": self.log.write_errors,
                 "overruns": st.overruns, "skipped": st.skipped,
                 "setpoints_refused": self.setpoints_refused}
