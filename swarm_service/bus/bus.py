@@ -803,10 +803,7 @@ class SwarmWatcher(_BusBase):
             "tuple[Message[Telemetry], float] | None", self.inbox.latest(agent, Kind.TELEMETRY)
         )
 
-    def send_command(self, target: str, command: Command, timeout_s: float = 2.0) -> bool:
-        """Send ``command`` to ``target``'s ``cmd`` key as this operator.  Waits up to
-        ``timeout_s`` for a matching subscriber (the target's bus) first; returns whether one
-        was present when the command went out.  A reliable link then delivers it."""
+    def _cmd_pub(self, target: str) -> Any:
         if self._session is None:
             raise BusError("watcher is not open")
         validate_name("agent", target)
@@ -816,6 +813,17 @@ class SwarmWatcher(_BusBase):
         if pub is None:
             pub = self._publisher(self._session, self.keys.key(target, Channel.CMD), False)
             self._cmd_pubs[target] = pub
+        return pub
+
+    def command_listened(self, target: str) -> bool:
+        """Whether ``target``'s bus subscribes to its ``cmd`` key right now (no wait)."""
+        return bool(self._cmd_pub(target).matching_status.matching)
+
+    def send_command(self, target: str, command: Command, timeout_s: float = 2.0) -> bool:
+        """Send ``command`` to ``target``'s ``cmd`` key as this operator.  Waits up to
+        ``timeout_s`` for a matching subscriber (the target's bus) first; returns whether one
+        was present when the command went out.  A reliable link then delivers it."""
+        pub = self._cmd_pub(target)
         deadline = time.monotonic() + timeout_s
         matched = bool(pub.matching_status.matching)
         while not matched and time.monotonic() < deadline:
