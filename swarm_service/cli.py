@@ -8,13 +8,25 @@ import contextlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from swarm_service.agent.learners import KINDS
 from swarm_service.errors import SwarmError
+from swarm_service.ops.cliargs import bounded_int, positive_seconds
+
+SEED = bounded_int(0, 2**32 - 1, " (numpy's seed range)")
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line that names the flag and the reason (exit status 2); the usage
+    is one ``--help`` away.  Subcommand parsers are of this class too (argparse's default)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="swarm",
         description="Drone-swarm altitude control: learners, agents, operations.")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
@@ -23,7 +35,7 @@ def _build_parser() -> argparse.ArgumentParser:
                                    "figures beside the paper's (Tables 1-5).")
     r.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     r.add_argument("--plots", metavar="DIR", help="write PNG figures like Figs. 3-11 to DIR")
-    r.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    r.add_argument("--seed", type=SEED, default=1, help="random seed (default 1)")
 
     a = sub.add_parser("agent", help="run one drone's controller process",
                        description="Fly one drone of the swarm: MAVLink to its autopilot, "
@@ -46,8 +58,12 @@ def _build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="fly a simulated swarm end to end on embedded defaults",
                        description="Start sitl-mock and one agent per drone (Zenoh peers on "
                                    "loopback), fly the altitude scenario, land, summarise.")
-    d.add_argument("--drones", type=int, default=3, help="number of drones (default 3)")
-    d.add_argument("--duration", type=float, default=60.0, metavar="S",
+    from swarm_service.ops.demo import MAX_DRONES
+
+    d.add_argument("--drones", type=bounded_int(2, MAX_DRONES, " (a leader and a follower at "
+                                                "least; one MAVLink SYSID each)"), default=3,
+                   help=f"number of drones, 2-{MAX_DRONES} (default 3)")
+    d.add_argument("--duration", type=positive_seconds, default=60.0, metavar="S",
                    help="flight time once airborne [s] (default 60)")
     d.add_argument("--learner", choices=KINDS, default=KINDS[0],
                    help=f"learner kind (default {KINDS[0]})")
@@ -56,7 +72,7 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--inject-learner-delay-ms", type=float, metavar="MS",
                    help="test only: delay every learner step")
     d.add_argument("--run-dir", metavar="DIR", help="run folder (default runs/demo-<time>)")
-    d.add_argument("--seed", type=int, help="seed for ports and the mock")
+    d.add_argument("--seed", type=SEED, help="seed for ports and the mock")
     d.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     d.add_argument("--no-live", action="store_true", help="no live view")
 

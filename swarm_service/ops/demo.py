@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
+import os
 import random
 import signal
 import socket
@@ -58,6 +60,23 @@ def pick_ports(n_mock: int, n_zenoh: int, rng: random.Random) -> tuple[int, list
         if p not in taken and p not in zen and _bindable(p):
             zen.append(p)
     return base, zen
+
+
+MAX_DRONES = 255
+"""The most drones a demo can have: one MAVLink SYSID each, 1-255.  Their ports fit too: the
+mock's TCP ports (stride 10) in 20000-29999 and one Zenoh port each in 30000-32699."""
+DRONES_PER_CPU = 4
+"""Above this many drones per CPU, a demo is not expected to keep its agents' loops in real
+time on this machine (``swarm bench``'s scale sweep measures the real figure); it says so."""
+
+
+def drones_note(drones: int, cpus: int | None) -> str | None:
+    """A note when ``drones`` is more than this machine is expected to fly in real time."""
+    n = cpus or 1
+    if drones <= DRONES_PER_CPU * n:
+        return None
+    return (f"{drones} drones on {n} CPU(s) is above the ~{DRONES_PER_CPU * n} this machine is "
+            "expected to fly in real time: expect deadline misses (swarm bench measures it)")
 
 
 FORMATION_OFFSETS_M = (1.0, -1.0, 2.0, 0.5, -0.5, 1.5)
@@ -183,9 +202,10 @@ def check_demo_args(drones: int, duration_s: float, learner: str, period_s: floa
     """The demo's flags checked before anything is written: the agents' own bounds, named by
     the demo's flags (the config file is written after).  Returns ``(period_s, learner)``
     as the config parser has them."""
-    if drones < 2:
-        raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {drones}")
-    if duration_s <= 0:
+    if not 2 <= drones <= MAX_DRONES:
+        raise ConfigError(f"--drones: need 2 (a leader and a follower) to {MAX_DRONES} (one "
+                          f"MAVLink SYSID each), got {drones}")
+    if not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"--duration: must be > 0, got {duration_s}")
     from swarm_service import config
 
@@ -293,6 +313,9 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
     if inject_delay_ms is not None:
         extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
     report = _progress if not as_json else (lambda s: print(f"swarm: {s}", file=sys.stderr))
+    note = drones_note(drones, os.cpu_count())
+    if note:
+        report(f"note: {note}")
     with _stop_on_signals() as stop:
         with Supervisor(report=report) as sup:
             sup.add("sitl-mock", mock_argv(drones, run.mock_base, ready_delay_s=2.0,

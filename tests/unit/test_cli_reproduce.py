@@ -36,4 +36,4 @@ def test_reproduce_help_and_bad_arguments():
     assert r.returncode == 0 and "--json" in r.stdout
     r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "reproduce", "--seed", "x"],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "invalid int" in r.stderr
+    assert r.returncode == 2 and "--seed: expected a whole number" in r.stderr
