@@ -20,7 +20,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,11 +30,20 @@ def json_safe(o: Any) -> Any:
     lists, recursively.  Run-log records and ``summary.json`` are written through it."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
-    if isinstance(o, dict):
+    if isinstance(o, Mapping):
         return {k: json_safe(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
         return [json_safe(v) for v in o]
+    if hasattr(o, "tolist") and hasattr(o, "dtype"):  # numpy scalars and arrays
+        return json_safe(o.tolist())
     return o
+
+
+def strict_dumps(o: Any, **kw: Any) -> str:
+    """``o`` as strict JSON (RFC 8259): non-finite numbers as ``null``, never ``NaN`` or
+    ``Infinity``, which strict parsers (JavaScript's, jq's) reject.  Raises ``ValueError``
+    for anything :func:`json_safe` did not make finite."""
+    return json.dumps(json_safe(o), allow_nan=False, **kw)
 
 
 class RunLog:

@@ -361,7 +361,7 @@ def bench_main(as_json: bool, quick: bool, smoke: bool, output: str | None,
     def progress(s: str) -> None:
         print(f"swarm bench: {s}", file=sys.stderr, flush=True)
 
-    from swarm_service.agent.runlog import json_safe
+    from swarm_service.agent.runlog import json_safe, strict_dumps
 
     if from_file:  # re-derive and print a saved document; measures nothing
         try:
@@ -372,9 +372,9 @@ def bench_main(as_json: bool, quick: bool, smoke: bool, output: str | None,
     else:
         raw = run(plan, progress)
     doc = json_safe(raw)  # NaN (nothing measured) -> null
-    text = json.dumps(doc)
+    text = strict_dumps(doc)
     if output:
         Path(output).parent.mkdir(parents=True, exist_ok=True)
-        Path(output).write_text(json.dumps(doc, indent=1) + "\n")
+        Path(output).write_text(strict_dumps(doc, indent=1) + "\n")
     print(text if as_json else render(raw))
     return 0

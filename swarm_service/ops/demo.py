@@ -12,7 +12,6 @@ supervisor until SIGINT/SIGTERM, then has every drone land.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import random
@@ -27,7 +26,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from swarm_service.agent.runlog import json_safe, read_records
+from swarm_service.agent.runlog import read_records, strict_dumps
 from swarm_service.errors import ConfigError
 from swarm_service.ops.report import merge_events, one_time_base, render, summarise, write_plots
 from swarm_service.ops.supervisor import MOCK_SWARM_PARAMS, Supervisor, agent_argv, mock_argv
@@ -247,6 +246,9 @@ def new_demo_run(run_dir: Path | None, drones: int, learner: str, period_s: floa
     return DemoRun(run_dir, cfg_path, [a.id for a in cfg.agents], base)
 
 
+INTERRUPTED = 130
+"""Exit status of a demo stopped by SIGINT/SIGTERM (128 + SIGINT, as a shell reports it)."""
+
 TAKEOFF_TIMEOUT_S = 180.0
 """The demo gives up when not every drone is airborne this long after the start."""
 
@@ -284,7 +286,7 @@ def record_demo(run: DemoRun) -> dict[str, Any]:
     summary["plots"] = [str(p) for p in write_plots(run.run_dir)]
     summary["config"] = str(run.cfg_path)
     summary["events"] = str(run.run_dir / "events.jsonl")
-    (run.run_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
+    (run.run_dir / "summary.json").write_text(strict_dumps(summary, indent=1))
     return summary
 
 
@@ -292,7 +294,7 @@ def demo_verdict(summary: dict[str, Any], run_dir: Path, as_json: bool) -> int:
     """Print the summary; exit status 1 (and say so on stderr) unless every follower reached
     its formation."""
     if as_json:
-        print(json.dumps(json_safe(summary)))
+        print(strict_dumps(summary))
     else:
         print(render(summary))
         print(f"plots: {run_dir / 'plots'}")
@@ -308,6 +310,7 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
              seed: int | None, live: bool = True) -> int:
     """``swarm demo``: set up a run folder, fly the mock swarm, land, record, judge."""
     period_s, learner = check_demo_args(drones, duration_s, learner, period_s, inject_delay_ms)
+    t_start = time.monotonic()
     run = new_demo_run(run_dir, drones, learner, period_s, random.Random(seed))
     extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
     if inject_delay_ms is not None:
@@ -329,6 +332,11 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
             fly_demo(sup, run, duration_s, stop, report, view)
             report("landing every drone")
         summary = record_demo(run)
+        if stop.is_set():
+            # a flight cut short proves nothing about formation: no verdict, the shell's 130
+            report(f"interrupted after {time.monotonic() - t_start:.0f} s; every drone landed; "
+                   f"records in {run.run_dir}")
+            return INTERRUPTED
     return demo_verdict(summary, run.run_dir, as_json)
 
 

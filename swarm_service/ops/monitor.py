@@ -19,7 +19,6 @@ lines).  :func:`run` is the thin shell around a :class:`~swarm_service.bus.Swarm
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import signal
@@ -32,6 +31,7 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import IO, TYPE_CHECKING, Any
 
+from swarm_service.agent.runlog import strict_dumps
 from swarm_service.bus.telemetry import is_number as _is_number
 from swarm_service.errors import ConfigError, SwarmError
 from swarm_service.ops.fleet import (
@@ -206,19 +206,11 @@ def table_title(swarm: str, model: SwarmModel, dropped: int, wall_time: float) -
 # ------------------------------------------------------------------ JSON lines
 
 
-def _json_safe(v: object) -> object:
-    if isinstance(v, Mapping):
-        return {str(k): _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
-    return v
-
-
 def telemetry_line(row: AgentRow, fields: Mapping[str, object], *, seq: int, sent_at_s: float,
                    received_at_s: float, bad_fields: Sequence[str]) -> str:
     """One ``--json`` line for a telemetry sample: who, when, all its fields as received, the
     monitor's liveliness view and its restart-proof totals."""
-    return json.dumps({
+    return strict_dumps({
         "type": "telemetry",
         "agent": row.agent,
         "received_at_s": received_at_s,
@@ -229,23 +221,23 @@ def telemetry_line(row: AgentRow, fields: Mapping[str, object], *, seq: int, sen
         "restarts": row.restarts,
         "totals": {**{k: row.total(k) for k in TOTALS},
                    "rejected_by_reason": row.rejected_by_reason()},
-        "fields": _json_safe(fields),
-    }, allow_nan=False, separators=(",", ":"))
+        "fields": fields,
+    }, separators=(",", ":"))
 
 
 def gain_line(agent: str, *, accepted: bool, reason: str, k_old: Sequence[float],
               k_new: Sequence[float] | None, compute_time_s: float | None, seq: int,
               sent_at_s: float, received_at_s: float) -> str:
-    return json.dumps({
+    return strict_dumps({
         "type": "gain", "agent": agent, "received_at_s": received_at_s,
         "sent_at_s": sent_at_s, "seq": seq, "accepted": accepted, "reason": reason,
         "k_old": list(k_old), "k_new": None if k_new is None else list(k_new),
         "compute_time_s": compute_time_s,
-    }, allow_nan=False, separators=(",", ":"))
+    }, separators=(",", ":"))
 
 
 def liveliness_line(agent: str, alive: bool, received_at_s: float) -> str:
-    return json.dumps({"type": "liveliness", "agent": agent, "alive": alive,
+    return strict_dumps({"type": "liveliness", "agent": agent, "alive": alive,
                        "received_at_s": received_at_s}, separators=(",", ":"))
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_service.agent.runlog import read_records
+from swarm_service.agent.runlog import read_records, strict_dumps
 
 FORMATION_THRESHOLD_M = 0.05
 """A follower is in formation while its 2 s moving RMS formation error is <= 5 cm."""
@@ -148,10 +148,16 @@ def leader_summary(aid: str, tel: list[dict[str, Any]]) -> dict[str, Any]:
 
 def formation_section(t: np.ndarray, e: np.ndarray) -> dict[str, Any]:
     """Time to formation and the RMS error from then on; a follower that never got there is
-    judged on the second half of its flight."""
+    judged on the second half of its flight.
+
+    ``in_formation``: the follower met the rule within the run, i.e. it got there and then
+    held formation for at least one full window (:data:`WINDOW_S`) before its flight ended.
+    One that got there in the last moments (30.7 s into a 31 s log) has not shown it holds."""
     tf = time_to_formation(t, e) if t.size else math.nan
     after = e[t >= tf] if math.isfinite(tf) else e[t >= (t[-1] / 2 if t.size else 0)]
-    return {"formation_rms_error_m": _rms(after), "time_to_formation_s": tf}
+    held = bool(math.isfinite(tf) and float(t[-1]) - tf >= WINDOW_S)
+    return {"formation_rms_error_m": _rms(after), "time_to_formation_s": tf,
+            "in_formation": held}
 
 
 def gain_update_section(gains: list[dict[str, Any]]) -> dict[str, Any]:
@@ -224,7 +230,7 @@ def summarise(run_dir: Path) -> dict[str, Any]:
             leader = leader_summary(aid, _telemetry(recs)) or leader
         else:
             followers.append(follower_summary(aid, recs, K_true))
-    reached = bool(followers) and all(math.isfinite(f["time_to_formation_s"]) for f in followers)
+    reached = bool(followers) and all(f["in_formation"] for f in followers)
     return {"run_dir": str(run_dir), "followers": followers, "leader": leader,
             "formation_reached": reached,
             "threshold_m": FORMATION_THRESHOLD_M}
@@ -242,7 +248,7 @@ def merge_events(run_dir: Path) -> Path:
     try:
         with open(tmp, "w", encoding="utf-8") as f:
             for r in recs:
-                f.write(json.dumps(r, separators=(",", ":")) + "\n")
+                f.write(strict_dumps(r, separators=(",", ":")) + "\n")
         tmp.replace(out)
     except OSError:
         with contextlib.suppress(OSError):
@@ -289,7 +295,7 @@ def plot_altitudes(logs: dict[str, list[dict[str, Any]]], path: Path) -> Path:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("altitude [m]")
     ax.set_title("altitudes (solid) against their references (dashed)")
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -306,7 +312,7 @@ def plot_formation_error(logs: dict[str, list[dict[str, Any]]],
                color="g", label="±5 cm")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("formation error [cm]")
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -331,7 +337,7 @@ def plot_learned_p(logs: dict[str, list[dict[str, Any]]], p_star: list[float] | 
     ax.set_yscale("symlog")
     ax.set_xlabel("t [s]")
     ax.set_title("learned P diagonal (accepted updates) against the nominal P* (dashed)")
-    ax.legend(fontsize=6, ncol=3)
+    _legend(ax, fontsize=6, ncol=3)
     return _save(fig, path)
 
 
@@ -348,7 +354,7 @@ def plot_tick_times(logs: dict[str, list[dict[str, Any]]],
     if period_ms:
         ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
     ax.set_xlabel("tick execution time [ms]")
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -362,6 +368,13 @@ def _p_star(run_dir: Path) -> list[float] | None:
         return [float(v) for v in np.diag(dare(*pr.discrete, pr.Qd, pr.Rd).P)]
     except Exception:
         return None
+
+
+def _legend(ax: Any, **kw: Any) -> None:
+    """A legend when something is labelled: an empty one makes matplotlib warn on the
+    terminal ("No artists with labels found"), e.g. for a demo stopped during start-up."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -387,8 +400,10 @@ def render(summary: dict[str, Any]) -> str:
     for f in summary["followers"]:
         tf = f["time_to_formation_s"]
         true = f.get("gain_rel_err_true_model")
+        when = ("never" if not math.isfinite(tf)
+                else f"{tf:.1f} s" if f.get("in_formation", True) else f"late {tf:.1f} s")
         lines.append(
-            f"{f['id']:<10}{(f'{tf:.1f} s' if math.isfinite(tf) else 'never'):>13}"
+            f"{f['id']:<10}{when:>13}"
             f"{100 * f['formation_rms_error_m']:>7.2f}cm{f['gain_updates_accepted']:>9}"
             f"{f['gain_updates_rejected']:>10}{f['deadline_misses']:>8}"
             f"{f['gain_rel_err']:>13.3f}{(f'{true:.3f}' if true is not None else '-'):>9}  "
@@ -408,8 +423,7 @@ def report_main(run_dir: str, as_json: bool) -> int:
     summary = summarise(d)
     merge_events(d)
     summary["plots"] = [str(p) for p in write_plots(d)]
-    from swarm_service.agent.runlog import json_safe
 
-    (d / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
-    print(json.dumps(json_safe(summary)) if as_json else render(summary))
+    (d / "summary.json").write_text(strict_dumps(summary, indent=1))
+    print(strict_dumps(summary) if as_json else render(summary))
     return 0 if summary["formation_reached"] else 1

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from swarm_service.agent.runlog import strict_dumps
 from swarm_service.control.reproduce import Experiment
 
 
@@ -133,17 +133,9 @@ def main(as_json: bool, plots: str | None, seed: int = 1) -> int:
         files = write_plots(exp, Path(plots))
         summary["plots"] = [str(f) for f in files]
     if as_json:
-        print(json.dumps(summary, default=_json_default, allow_nan=True))
+        print(strict_dumps(summary))
     else:
         print(render_table(summary))
         if plots:
             print(f"\nplots written to {plots}")
     return 0
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -26,7 +26,7 @@ def test_demo_json_summary_and_run_folder(tmp_path):
                     "gain_updates_rejected", "deadline_misses", "gain_rel_err"):
             assert key in f
         assert f["formation_rms_error_m"] <= 0.05
-    outside = [f for f in s["followers"] if f["time_to_formation_s"] is None]
+    outside = [f for f in s["followers"] if not f["in_formation"]]
     # exit 1 says "not every follower reached formation" (2 s moving RMS within 5 cm to the
     # end).  The one case allowed here is the README's known limit: a follower whose critic
     # never passed the guard flies the conservative K0 with exploration on, near 5 cm (seen

@@ -68,3 +68,13 @@ def test_the_deadline_record_comes_from_the_last_telemetry_or_defaults_to_clean(
     assert deadline_section({}) == {"deadline_misses": 0, "learner_frozen": False}
     assert deadline_section({"deadline_misses": 3.0, "learner_frozen": 1}) == {
         "deadline_misses": 3, "learner_frozen": True}
+
+
+def test_a_follower_that_got_there_in_the_last_moments_of_its_flight_does_not_count() -> None:
+    t = np.arange(0.0, 31.0, 0.1)
+    e = np.where(t < 28.7, 0.3, 0.01)  # in formation at ~30.7 s of a 31 s log
+    s = formation_section(t, e)
+    assert s["time_to_formation_s"] == pytest.approx(28.7 + WINDOW_S, abs=0.15)
+    assert s["in_formation"] is False
+    held = formation_section(t, np.where(t < 20.0, 0.3, 0.01))
+    assert held["in_formation"] is True

@@ -5,12 +5,19 @@ import sys
 import pytest
 
 
+def strict_loads(text):
+    """json.loads that rejects NaN, Infinity and -Infinity, as strict parsers do."""
+    def reject(name):
+        raise ValueError(f"not strict JSON: {name}")
+    return json.loads(text, parse_constant=reject)
+
+
 @pytest.mark.slow
 def test_reproduce_json_has_the_documented_keys_and_meets_the_targets(tmp_path):
     r = subprocess.run([sys.executable, "-m", "swarm_service.cli", "reproduce", "--json",
                         "--plots", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    s = json.loads(r.stdout)
+    s = strict_loads(r.stdout)  # rel_err of a diverged learner is null, not Infinity
     for plant in ("drone", "robot"):
         d = s[plant]
         assert len(d["riccati"]["diag"]) == 4
