@@ -2,7 +2,7 @@
 #
 # 1. On a host that can reach the swarm's Zenoh network, run the monitor with a metrics port:
 #
-#      swarm monitor --config deploy/swarm.toml --prometheus 0.0.0.0:9108
+#      swarm monitor --config deploy/swarm.toml --prometheus 0.0.0.0:9108 --headless
 #
 #    (add --json > monitor.jsonl to keep a log as well, or run it under systemd). It serves
 #    http://HOST:9108/metrics on its own registry: swarm_deadline_misses_total,

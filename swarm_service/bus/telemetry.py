@@ -103,6 +103,21 @@ TELEMETRY_FIELDS: tuple[TelemetryField, ...] = tuple(TelemetryField(*row) for ro
 """Every telemetry field operators' tools read, with its kind."""
 
 
+NEVER_IS_NEGATIVE = ("last_update_age_s",)
+"""Ages an agent sends as -1 when the event never happened (no gain update yet)."""
+
+
+def for_operators(fields: Mapping[str, object]) -> dict[str, object]:
+    """A telemetry object as operators' JSON shows it: "never" (the wire's -1) as ``None``
+    (null), every other field as received."""
+    out = dict(fields)
+    for name in NEVER_IS_NEGATIVE:
+        v = out.get(name)
+        if isinstance(v, int | float) and is_number(v) and v < 0:
+            out[name] = None
+    return out
+
+
 def parse_telemetry(fields: Mapping[str, object]) -> tuple[dict[str, Any], list[str]]:
     """Validate one telemetry object field by field.
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -32,6 +33,7 @@ from types import FrameType
 from typing import IO, TYPE_CHECKING, Any
 
 from swarm_service.agent.runlog import strict_dumps
+from swarm_service.bus.telemetry import for_operators
 from swarm_service.bus.telemetry import is_number as _is_number
 from swarm_service.errors import ConfigError, SwarmError
 from swarm_service.ops.fleet import (
@@ -62,16 +64,39 @@ class Column:
     title: str
     width: int
     left: bool = False
+    keep: int = 0
+    """Rank when the terminal is too narrow for every column: the lowest go first (0 = the
+    first to go); the AGENT column is never dropped."""
 
 
 COLUMNS = (
-    Column("AGENT", 10, True), Column("ROLE", 8, True), Column("MODE", 10, True),
-    Column("ARMED", 5, True), Column("ALT_M", 7), Column("FERR_M", 7), Column("RATE_HZ", 7),
-    Column("P99_MS", 7), Column("MISSES", 7), Column("GAIN_OK", 7), Column("GAIN_REJ", 8),
-    Column("UPD_AGE", 8), Column("NBR_AGE", 7), Column("HB_AGE", 7), Column("DISK_ERR", 8),
-    Column("ZENOH", 5, True),
-    Column("HEALTH", 6, True), Column("FAILSAFE", 11, True), Column("SEEN", 6),
+    Column("AGENT", 10, True, 99), Column("ROLE", 8, True, 3), Column("MODE", 10, True, 14),
+    Column("ARMED", 5, True, 4), Column("ALT_M", 7, False, 15), Column("FERR_CM", 7, False, 16),
+    Column("RATE_HZ", 7, False, 8), Column("P99_MS", 7, False, 9), Column("MISSES", 7, False, 13),
+    Column("GAIN_OK", 7, False, 11), Column("GAIN_REJ", 8, False, 10),
+    Column("UPD_AGE", 8, False, 1), Column("NBR_AGE", 7, False, 2), Column("HB_AGE", 7, False, 5),
+    Column("DISK_ERR", 8, False, 0), Column("ZENOH", 5, True, 6),
+    Column("HEALTH", 6, True, 7), Column("FAILSAFE", 11, True, 17), Column("SEEN", 6, False, 12),
 )  # fmt: skip
+"""Error in cm, as the demo's live view and summary show it."""
+
+
+def fit_columns(width: int | None) -> list[int]:
+    """Indices of the columns that fit in ``width`` characters (all when ``None``), in table
+    order: the lowest-ranked are dropped first, so a narrow pane keeps who, where and how
+    well (AGENT, MODE, ALT_M, FERR_CM, FAILSAFE, MISSES) before the diagnostics."""
+    chosen = list(range(len(COLUMNS)))
+    if width is None:
+        return chosen
+
+    def line(idx: list[int]) -> int:
+        return sum(COLUMNS[i].width for i in idx) + len(idx) - 1
+
+    for i in sorted(chosen, key=lambda i: COLUMNS[i].keep):
+        if line(chosen) <= width or COLUMNS[i].keep >= 99:
+            break
+        chosen.remove(i)
+    return chosen
 
 
 def _text(v: object, width: int) -> str:
@@ -131,7 +156,8 @@ def row_cells(row: AgentRow, now: float) -> list[str]:
         _text(v.get("mode"), 10),
         "-" if armed is None else ("yes" if armed else "no"),
         _num(v.get("altitude_m"), ".2f"),
-        _num(v.get("formation_error_m"), ".3f"),
+        _num(100 * v["formation_error_m"] if _is_number(v.get("formation_error_m")) else None,
+             ".1f"),
         _num(v.get("tick_rate_hz"), ".1f"),
         _num(v.get("tick_p99_ms"), ".2f"),
         str(row.total("deadline_misses")) if row.samples else "-",
@@ -171,22 +197,32 @@ def _cell_colour(title: str, row: AgentRow, now: float) -> str:
 
 
 def render_table(rows: Sequence[AgentRow], *, now: float, title: str = "",
-                 colour: bool = False) -> str:
+                 colour: bool = False, width: int | None = None) -> str:
     """A fixed-width table, one line per agent, after a header line.  ``now`` is the monotonic
-    time the ages (SEEN) are computed at.  Cells too wide for their column are cut."""
+    time the ages (SEEN) are computed at.  Cells too wide for their column are cut.  With a
+    ``width`` [characters], columns are dropped (:func:`fit_columns`) until every line fits,
+    and the title says how many are hidden."""
 
     def fit(text: str, col: Column) -> str:
         text = text[: col.width]
         return text.ljust(col.width) if col.left else text.rjust(col.width)
 
+    shown = fit_columns(width)
+    cols = [COLUMNS[i] for i in shown]
     lines = []
+    hidden = len(COLUMNS) - len(shown)
+    if width is not None:
+        hint = f"{hidden} columns hidden (wider terminal or --json for all)" if hidden else ""
+        room = width - len(hint) - 3 if hint else width
+        title = " | ".join(t for t in (title[:max(room, 0)], hint) if t)[:width]
     if title:
         lines.append(title)
-    head = " ".join(fit(c.title, c) for c in COLUMNS)
+    head = " ".join(fit(c.title, c) for c in cols)
     lines.append(f"{_DIM}{head}{_RESET}" if colour else head)
     for row in rows:
         cells = []
-        for col, text in zip(COLUMNS, row_cells(row, now), strict=True):
+        all_cells = row_cells(row, now)
+        for col, text in zip(cols, (all_cells[i] for i in shown), strict=True):
             cell = fit(text, col)
             tint = _cell_colour(col.title, row, now) if colour else ""
             cells.append(f"{tint}{cell}{_RESET}" if tint else cell)
@@ -221,7 +257,7 @@ def telemetry_line(row: AgentRow, fields: Mapping[str, object], *, seq: int, sen
         "restarts": row.restarts,
         "totals": {**{k: row.total(k) for k in TOTALS},
                    "rejected_by_reason": row.rejected_by_reason()},
-        "fields": fields,
+        "fields": for_operators(fields),
     }, separators=(",", ":"))
 
 
@@ -254,6 +290,8 @@ class MonitorOptions:
     interval_s: float = 0.5
     duration_s: float | None = None
     once: bool = False
+    headless: bool = False
+    """Serve the metrics only: no table (an exporter under systemd would flood its journal)."""
 
 
 def parse_host_port(text: str, what: str = "--prometheus") -> tuple[str, int]:
@@ -315,10 +353,14 @@ def resolve_options(args: argparse.Namespace) -> MonitorOptions:
     if args.duration_s is not None and not (args.duration_s > 0
                                             and math.isfinite(args.duration_s)):
         raise ConfigError(f"--duration-s: expected a number > 0, found {args.duration_s}")
+    headless = bool(getattr(args, "headless", False))
+    if headless and (not args.prometheus or args.json or args.once):
+        raise ConfigError("--headless: only with --prometheus, and not with --json or --once")
     return MonitorOptions(
         swarm=swarm, members=members, bus=bus, json=args.json,
         prometheus=parse_host_port(args.prometheus) if args.prometheus else None,
         interval_s=args.interval_s, duration_s=args.duration_s, once=args.once,
+        headless=headless,
     )
 
 
@@ -345,6 +387,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
                         "instead of the table")
     p.add_argument("--prometheus", metavar="HOST:PORT",
                    help="serve Prometheus metrics on http://HOST:PORT/metrics")
+    p.add_argument("--headless", action="store_true",
+                   help="with --prometheus: an exporter only, no table on stdout (for systemd)")
     p.add_argument("--interval-s", type=float, default=0.5, metavar="S",
                    help="table refresh period (default 0.5)")
     p.add_argument("--duration-s", type=float, default=None, metavar="S",
@@ -400,6 +444,14 @@ class _Screen:
         self.tty = bool(getattr(out, "isatty", lambda: False)())
         self.colour = self.tty and not os.environ.get("NO_COLOR")
         self._drawn = False
+
+    def width(self) -> int | None:
+        """Columns to fit the table in: the terminal's (asked on every draw, so a resized
+        pane is followed; ``$COLUMNS`` overrides it); ``None`` (every column) for a pipe or
+        file, whatever ``$COLUMNS`` a parent process left in the environment."""
+        if not self.tty:
+            return None
+        return shutil.get_terminal_size().columns
 
     def draw(self, text: str) -> None:
         if self.tty:
@@ -467,12 +519,13 @@ class Monitor:
         return len(msgs)
 
     def render(self) -> None:
-        if self.opts.json:
+        if self.opts.json or self.opts.headless:
             return
         dropped = self.watcher.counters().dropped_total
         title = table_title(self.opts.swarm, self.model, dropped, self.wall_clock())
         self.screen.draw(render_table(list(self.model.rows.values()), now=self.clock(),
-                                      title=title, colour=self.screen.colour))
+                                      title=title, colour=self.screen.colour,
+                                      width=self.screen.width()))
 
     def _wait(self, timeout_s: float) -> None:
         if timeout_s <= 0:
