@@ -7,13 +7,23 @@ is: agents publish a rolling median (p50) and p99 of their tick execution time, 
 ticks, so the histogram holds **one observation of the reported p50 per telemetry sample**
 (5 Hz per agent).  Its quantiles are quantiles of the agents' median over time, good for
 seeing drift and spikes; the per-tick tail is ``swarm_tick_p99_seconds``.
+
+Names carry their unit (``_seconds``, ``_meters``, ``_hertz``, ``_ratio``, ``_total``).  The
+agent's failsafe mode and its autopilot's flight mode are state gauges: one series per agent,
+``swarm_failsafe_state{agent, state}`` and ``swarm_flight_mode{agent, mode}``, value 1, whose
+label is the current state (the previous state's series is removed when it changes), so
+Grafana can show LEADER_HOLD or OVERRIDE on a state timeline.  A scrape holds no ``*_created``
+series (:class:`_WithoutCreated`): they are the counters' creation times, noise on a
+dashboard.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.registry import Collector
 
 from swarm_service.ops.fleet import AgentRow
 
@@ -46,8 +56,12 @@ GAUGES = (
     "swarm_agent_healthy",
     "swarm_agent_armed",
     "swarm_learner_frozen",
-    "swarm_gain_rel_err",
+    "swarm_gain_rel_err_ratio",
+    "swarm_failsafe_state",
+    "swarm_flight_mode",
 )
+STATE_LABEL_MAX = 16
+"""A state label value is cut to this many characters (telemetry text is bounded too)."""
 HISTOGRAMS = ("swarm_tick_seconds",)
 
 
@@ -58,11 +72,34 @@ def exported_names() -> frozenset[str]:
     return frozenset((*COUNTERS, *GAUGES, *hist))
 
 
+class _WithoutCreated(Collector):
+    """``registry``'s metrics without the ``*_created`` samples.  prometheus_client only
+    offers a process-wide switch for them (``disable_created_metrics()``, an environment
+    flag); this keeps our own registry's choice to ourselves."""
+
+    def __init__(self, registry: CollectorRegistry) -> None:
+        self._registry = registry
+
+    def collect(self) -> Iterable[Any]:
+        for family in self._registry.collect():
+            family.samples = [s for s in family.samples if not s.name.endswith("_created")]
+            yield family
+
+
+def _state_label(v: object) -> str | None:
+    if not isinstance(v, str) or not v:
+        return None
+    return "".join(c if c.isprintable() else "?" for c in v)[:STATE_LABEL_MAX]
+
+
 class SwarmMetrics:
     """The metric updater: feed it rows after each telemetry sample and on each refresh."""
 
     def __init__(self, members: Iterable[str] = ()) -> None:
-        r = self.registry = CollectorRegistry(auto_describe=True)
+        r = self.source = CollectorRegistry(auto_describe=True)
+        self.registry = CollectorRegistry(auto_describe=False)
+        """What ``/metrics`` serves: :attr:`source` without ``*_created`` series."""
+        self.registry.register(_WithoutCreated(r))
         a = ("agent",)
 
         def counter(name: str, doc: str, labels: tuple[str, ...] = a) -> Counter:
@@ -91,7 +128,7 @@ class SwarmMetrics:
         self.formation_error = gauge(
             "swarm_formation_error_meters",
             "Altitude minus the formation point the agent flies to (its checked leader "
-            "estimate + offset) [m].")
+            "estimate + offset) [m, signed: positive above it; abs() for a distance].")
         self.formation_error_raw = gauge(
             "swarm_formation_error_raw_leader_meters",
             "Altitude minus the leader's raw, unchecked bus state + offset [m]; far from "
@@ -113,8 +150,17 @@ class SwarmMetrics:
         self.healthy = gauge("swarm_agent_healthy", "Agent reports itself healthy (1) or not.")
         self.armed = gauge("swarm_agent_armed", "Vehicle armed (1) or not.")
         self.frozen = gauge("swarm_learner_frozen", "Learning frozen after repeated rejections.")
-        self.gain_rel_err = gauge("swarm_gain_rel_err",
-                                  "||K - K*|| / ||K*|| against the nominal Riccati gain.")
+        self.gain_rel_err = gauge("swarm_gain_rel_err_ratio",
+                                  "||K - K*|| / ||K*|| against the nominal Riccati gain [1].")
+        self.failsafe = Gauge("swarm_failsafe_state",
+                              "The agent's failsafe mode (label state; value 1): NOMINAL, "
+                              "LEADER_HOLD, LEADER_LAND, OVERRIDE, LINK_LOST.",
+                              ("agent", "state"), registry=r)
+        self.flight_mode = Gauge("swarm_flight_mode",
+                                 "The autopilot's flight mode as the agent reads it (label "
+                                 "mode; value 1), e.g. GUIDED, LAND.", ("agent", "mode"),
+                                 registry=r)
+        self._states: dict[tuple[int, str], str] = {}
         self.tick = Histogram(
             "swarm_tick_seconds",
             "Agents' reported median tick execution time, one observation per telemetry "
@@ -164,6 +210,8 @@ class SwarmMetrics:
                            (self.frozen, "learner_frozen")):
             if key in v:
                 gauge.labels(a).set(1.0 if v[key] else 0.0)
+        self._set_state(self.failsafe, a, v.get("failsafe"))
+        self._set_state(self.flight_mode, a, v.get("mode"))
         nbr = row.neighbour_age_max_s()
         if nbr is not None:
             self.neighbour_age.labels(a).set(nbr)
@@ -174,6 +222,20 @@ class SwarmMetrics:
             p50 = v.get("tick_p50_ms")
             if p50 is not None and p50 >= 0:
                 self.tick.labels(a).observe(p50 * 1e-3)
+
+    def _set_state(self, gauge: Gauge, agent: str, value: object) -> None:
+        """One series per agent whose label is the current state."""
+        label = _state_label(value)
+        if label is None:
+            return
+        key = (id(gauge), agent)
+        old = self._states.get(key)
+        if old == label:
+            return
+        if old is not None:
+            gauge.remove(agent, old)
+        gauge.labels(agent, label).set(1.0)
+        self._states[key] = label
 
     def refresh(self, rows: Iterable[AgentRow], now: float,
                 dropped: Mapping[str, int] | None = None) -> None:

@@ -370,14 +370,33 @@ def test_metrics_live_on_their_own_registry() -> None:
 def test_exported_names_are_exactly_what_a_scrape_holds() -> None:
     metrics = SwarmMetrics(["f1"])
     row = AgentRow("f1")
-    row.apply_telemetry(tele(), 1.0)
+    row.apply_telemetry(tele(failsafe="NOMINAL"), 1.0)
     metrics.observe(row)
     metrics.refresh([row], 1.1, {"malformed": 1})
     scraped = {name for name, _ in _scrape(metrics)}
-    scraped = {n for n in scraped if not n.endswith("_created")}
+    assert not any(n.endswith("_created") for n in scraped)  # creation times are noise
     assert scraped == exported_names()
     assert any("deadline_misses" in n for n in scraped)
     assert {"swarm_gain_updates_accepted_total", "swarm_gain_updates_rejected_total"} <= scraped
+
+
+def test_failsafe_and_flight_mode_are_one_labelled_series_per_agent() -> None:
+    metrics = SwarmMetrics(["f1"])
+    row = AgentRow("f1")
+    row.apply_telemetry(tele(failsafe="NOMINAL", mode="GUIDED"), 1.0)
+    metrics.observe(row)
+    row.apply_telemetry(tele(failsafe="LEADER_HOLD", mode="GUIDED"), 1.2)
+    metrics.observe(row)
+    got = {k: v for k, v in _scrape(metrics).items()
+           if k[0] in ("swarm_failsafe_state", "swarm_flight_mode")}
+    assert got == {
+        ("swarm_failsafe_state", (("agent", "f1"), ("state", "LEADER_HOLD"))): 1.0,
+        ("swarm_flight_mode", (("agent", "f1"), ("mode", "GUIDED"))): 1.0,
+    }
+    row.apply_telemetry(tele(failsafe="OVERRIDE\x1b[2J" + "X" * 40, mode="LAND"), 1.4)
+    metrics.observe(row)
+    states = [dict(k[1])["state"] for k in _scrape(metrics) if k[0] == "swarm_failsafe_state"]
+    assert len(states) == 1 and states[0].startswith("OVERRIDE?") and len(states[0]) <= 16
 
 
 # ------------------------------------------------------------------ deploy files
@@ -409,12 +428,15 @@ def test_grafana_dashboard_queries_only_exported_metrics() -> None:
             assert p["datasource"]["uid"] == "${DS_PROMETHEUS}", p["title"]
     titles = " ".join(t.lower() for t, _ in exprs)
     for want in ("deadline misses", "accepted", "rejected by reason", "formation error",
-                 "p99", "link health"):
+                 "p99", "link health", "failsafe mode", "flight mode"):
         assert want in titles
     used_all = {m for _, e in exprs for m in _METRIC_RE.findall(e)}
     assert {"swarm_deadline_misses_total", "swarm_gain_updates_rejected_total",
             "swarm_formation_error_meters", "swarm_tick_p99_seconds",
-            "swarm_agent_alive"} <= used_all
+            "swarm_agent_alive", "swarm_failsafe_state", "swarm_flight_mode",
+            "swarm_gain_rel_err_ratio"} <= used_all
+    for title, expr in exprs:  # one query, one quantity: no sums of different counters
+        assert len(set(_METRIC_RE.findall(expr))) == 1 or "_sum" in expr, (title, expr)
     assert len({p["id"] for p in dash["panels"]}) == len(dash["panels"])
 
 
