@@ -17,6 +17,16 @@ from swarm_service.ops.cliargs import bounded_int, positive_seconds
 SEED = bounded_int(0, 2**32 - 1, " (numpy's seed range)")
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's, through its metadata)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-service")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "(not installed)"
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage errors as one line that names the flag and the reason (exit status 2); the usage
     is one ``--help`` away.  Subcommand parsers are of this class too (argparse's default)."""
@@ -29,6 +39,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="swarm",
         description="Drone-swarm altitude control: learners, agents, operations.")
+    p.add_argument("--version", action="version", version=f"swarm {_version()}")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     r = sub.add_parser("reproduce", help="re-run the paper's computational experiments offline",
                        description="Run the paper's drone and robot experiments and print our "

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -326,6 +327,8 @@ class SwarmConfig:
     Q_accel: float = _spec("float", 0.5, lo=0.0, hi=1e6, table="weights")
     """Weight on the actual acceleration (lag state) when the actuator lag is modelled."""
     state_dir: str = _spec("str", "state", table="swarm")
+    """Gain stores and signing timestamps, ``<state_dir>/<agent id>/``; relative to the config
+    file's folder (:func:`load`)."""
     source: str = ""
 
     def agent(self, agent_id: str) -> AgentConfig:
@@ -908,7 +911,17 @@ def load(path: str | Path) -> SwarmConfig:
         raise ConfigError(f"{p}: invalid TOML: {e}") from None
     except ValueError as e:  # tomllib lets int()'s digit limit through (> 4300 digits)
         raise ConfigError(f"{p}: invalid TOML: {str(e).split(':')[0]}") from None
-    return parse(data, str(p))
+    return with_state_dir_beside(parse(data, str(p)), p)
+
+
+def with_state_dir_beside(cfg: SwarmConfig, path: Path) -> SwarmConfig:
+    """``swarm.state_dir`` when relative is taken from the config file's folder, not from
+    wherever the command was started: every agent, ``swarm launch`` and a later restart find
+    the same gain stores whatever their working directory (pure)."""
+    sd = Path(cfg.state_dir)
+    if sd.is_absolute():
+        return cfg
+    return replace(cfg, state_dir=os.path.abspath(path.parent / sd))
 
 
 def state_sources(cfg: SwarmConfig, agent_id: str) -> tuple[str, ...]:
