@@ -392,7 +392,8 @@ def render(summary: dict[str, Any]) -> str:
     ld = summary.get("leader") or {}
     if ld:
         rms_cm = 100 * ld["tracking_rms_error_m"]
-        lines.append(f"leader {ld['id']}: profile tracking RMS {rms_cm:.1f} cm over "
+        who = "leader" if ld["id"] == "leader" else f"leader {ld['id']}"  # not "leader leader"
+        lines.append(f"{who}: profile tracking RMS {rms_cm:.1f} cm over "
                      f"{ld['flight_s']:.0f} s")
     hdr = (f"{'follower':<10}{'in formation':>13}{'RMS err':>9}{'updates':>9}{'rejected':>10}"
            f"{'misses':>8}{'|K-K*|/|K*|':>13}{'vs true':>9}  rejected by reason")

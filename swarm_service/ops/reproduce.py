@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -125,10 +127,14 @@ def main(as_json: bool, plots: str | None, seed: int = 1) -> int:
 
     from swarm_service.control.reproduce import reproduce
 
+    print("swarm reproduce: running the paper's drone and robot experiments (about 30 s on "
+          "2 cores) ...", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
     with warnings.catch_warnings():
         # the literal learner overflows on purpose (it diverges); that is reported, not warned
         warnings.simplefilter("ignore", RuntimeWarning)
         summary, exp = reproduce(seed)
+    print(f"swarm reproduce: done in {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     if plots:
         files = write_plots(exp, Path(plots))
         summary["plots"] = [str(f) for f in files]

@@ -61,3 +61,13 @@ def test_sigterm_sets_the_stop_event_and_the_old_handler_comes_back() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
         assert stop.wait(5.0)
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_the_summary_names_a_leader_called_leader_once() -> None:
+    from swarm_service.ops.report import render
+
+    s = {"run_dir": "r", "followers": [], "formation_reached": False,
+         "leader": {"id": "leader", "tracking_rms_error_m": 0.01, "flight_s": 30.0}}
+    assert "leader: profile tracking RMS 1.0 cm" in render(s)
+    s["leader"]["id"] = "lead"
+    assert "leader lead: profile tracking" in render(s)
