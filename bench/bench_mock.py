@@ -165,8 +165,10 @@ def measure(n: int, seconds: float) -> Row:
         cpu = (_cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - w0)
         ratios, rates = [], []
         for c in clients:
-            (ta, ma), (tb, mb) = c.boot_ms[0], c.boot_ms[-1]
-            ratios.append((mb - ma) / 1000.0 / (tb - ta))
+            # fewer than two distinct samples in the window (a starved mock on a loaded
+            # machine): that vehicle was not kept in real time, not a division by zero
+            (ta, ma), (tb, mb) = (c.boot_ms[0], c.boot_ms[-1]) if c.boot_ms else ((0.0, 0),) * 2
+            ratios.append((mb - ma) / 1000.0 / (tb - ta) if tb > ta else 0.0)
             rates.append(c.n_pos / seconds)
         rt = min(ratios) >= 0.98 and min(rates) >= 0.95 * RATE_HZ
         return Row(n, min(ratios), sum(ratios) / n, min(rates), sum(rates) / n, cpu, rt)

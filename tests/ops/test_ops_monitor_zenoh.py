@@ -303,7 +303,8 @@ def test_once_prints_a_table_of_every_agent_and_exits_0() -> None:
             r = subprocess.run(
                 [sys.executable, "-m", "swarm_service.ops.monitor", "--swarm", SWARM,
                  "--members", "leader,f1", "--connect", f"tcp/127.0.0.1:{hub}", "--once",
-                 "--duration-s", "20"], capture_output=True, text=True, timeout=40)
+                 "--duration-s", "20"], capture_output=True, text=True, timeout=40,
+                env={**os.environ, "COLUMNS": "60"})  # a pipe gets every column anyway
         finally:
             for p in pubs:
                 p.close()
@@ -314,7 +315,7 @@ def test_once_prints_a_table_of_every_agent_and_exits_0() -> None:
     assert lines[1][0] == "AGENT"
     rows = {ln[0]: ln for ln in lines[2:]}
     assert set(rows) == {"leader", "f1"}
-    assert rows["f1"][:4] == ["f1", "follower", "GUIDED", "yes"]
+    assert rows["f1"][:4] == ["f1", "follower", "GUIDED", "yes"], r.stdout
     assert rows["f1"][8:11] == ["3", "2", "1"]
 
 
