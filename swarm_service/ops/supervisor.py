@@ -94,6 +94,10 @@ class Child:
     """Non-zero exits in a row of runs that never reached flight."""
 
 
+PROGRESS_S = 5.0
+"""While agents land on stop: period of the "landing: waiting for ..." line [s]."""
+
+
 class Supervisor:
     """Owns child processes; use as a context manager (always stops everything)."""
 
@@ -258,28 +262,49 @@ class Supervisor:
         return next(c for c in self.children if c.name == name)
 
     def stop(self) -> None:
-        """Agents first (SIGTERM: they land), then the rest; SIGKILL after the grace period."""
+        """Agents first (SIGTERM: they land), then the rest; SIGKILL after the grace period.
+        While agents land it says which ended and, every :data:`PROGRESS_S`, which it still
+        waits for (a landing takes seconds: silence there looks like a hang)."""
         self.stopping = True
         for kind, grace in (("agent", self.agent_grace_s), ("mock", self.mock_grace_s)):
             group = [c for c in self.children if c.kind == kind and c.proc is not None]
+            running = [c for c in group if c.proc is not None and c.proc.poll() is None]
+            for c in running:
+                assert c.proc is not None
+                c.proc.send_signal(signal.SIGTERM)
+            for c in self._wait_ended(running, grace, progress=kind == "agent"):
+                assert c.proc is not None
+                self.report(f"{c.name} did not stop within {grace:.0f} s; killing it")
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                c.proc.wait(10)
             for c in group:
                 assert c.proc is not None
-                if c.proc.poll() is None:
-                    c.proc.send_signal(signal.SIGTERM)
-            deadline = self.clock() + grace
-            for c in group:
-                assert c.proc is not None
-                try:
-                    c.proc.wait(max(0.05, deadline - self.clock()))
-                except subprocess.TimeoutExpired:
-                    self.report(f"{c.name} did not stop within {grace:.0f} s; killing it")
-                    with contextlib.suppress(ProcessLookupError):
-                        os.killpg(c.proc.pid, signal.SIGKILL)
-                    c.proc.wait(10)
                 if c.proc.returncode is not None:
                     c.exit_codes.append(c.proc.returncode)
         for c in self.children:
             self._close_ready(c)
+
+    def _wait_ended(self, pending: list[Child], grace_s: float, progress: bool) -> list[Child]:
+        """Wait up to ``grace_s`` for ``pending`` to end; returns those still running."""
+        start = self.clock()
+        next_note = start + PROGRESS_S
+        while pending and self.clock() - start < grace_s:
+            first = pending[0].proc
+            assert first is not None
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                first.wait(max(0.01, min(0.2, grace_s - (self.clock() - start))))
+            ended = [c for c in pending if c.proc is not None and c.proc.poll() is not None]
+            pending = [c for c in pending if c not in ended]
+            if progress:
+                for c in ended:
+                    assert c.proc is not None
+                    self.report(f"{c.name} stopped (status {c.proc.returncode})")
+                if pending and self.clock() >= next_note:
+                    self.report(f"landing: waiting for {', '.join(c.name for c in pending)} "
+                                f"({self.clock() - start:.0f} s of {grace_s:.0f} s)")
+                    next_note += PROGRESS_S
+        return pending
 
 
 def _tail(path: Path, n: int = 400) -> str:

@@ -259,3 +259,26 @@ def test_launch_into_a_run_folder_that_cannot_be_written_is_one_clear_error(tmp_
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "cannot write the run folder" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_stop_says_which_agents_ended_and_which_it_still_waits_for(tmp_path, monkeypatch):
+    from swarm_service.ops import supervisor
+
+    monkeypatch.setattr(supervisor, "PROGRESS_S", 0.5)
+    slow = [sys.executable, "-c",  # lands for 2 s after SIGTERM, then exits 0
+            "import signal, sys, time; "
+            "signal.signal(signal.SIGTERM, lambda *a: (time.sleep(2.0), sys.exit(0))); "
+            "print('up', flush=True); time.sleep(60)"]
+    quick = [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"]
+    messages: list[str] = []
+    sup = Supervisor(report=messages.append, agent_grace_s=20.0)
+    sup.add("slow", slow, tmp_path / "slow.log")
+    sup.add("quick", quick, tmp_path / "quick.log")
+    sup.start_all(settle_s=0.5)
+    sup.stop()
+    assert "quick stopped (status -15)" in messages
+    assert "slow stopped (status 0)" in messages
+    waits = [m for m in messages if m.startswith("landing: waiting for slow (")]
+    assert waits and all("quick" not in m for m in waits), messages
+    assert messages.index(waits[0]) < messages.index("slow stopped (status 0)")
+    assert sup.child("slow").exit_codes == [0]
