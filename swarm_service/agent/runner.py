@@ -14,7 +14,7 @@ disarm, save, close everything.
 
 from __future__ import annotations
 
-import contextlib
+import logging
 import signal
 import sys
 import threading
@@ -146,7 +146,7 @@ class Agent:
 
     def __init__(self, cfg: SwarmConfig, opts: AgentOptions,
                  clock: Clock = time.monotonic, progress: Progress | None = None,
-                 wall_clock: Clock = time.time) -> None:
+                 wall_clock: Clock = time.time, warn: Progress | None = None) -> None:
         self.cfg = cfg
         self.opts = opts
         self.me: AgentConfig = cfg.agent(opts.agent_id)
@@ -156,7 +156,7 @@ class Agent:
         base = opts.state_dir or Path(cfg.state_dir)
         self.state_dir = base / self.me.id
         self.log = RunLog(opts.log_path or (self.state_dir / "agent.jsonl"), self.me.id,
-                          warn=self.progress, clock=clock,
+                          warn=warn or self.progress, clock=clock,
                           wall_clock=wall_clock)  # a full disk degrades, never stops
         self.store = GainStore(self.state_dir, self.me.id, wall_clock=wall_clock)
         self.health = Health()
@@ -513,16 +513,36 @@ class Agent:
             self.log.write("land_failed", error=str(e))
 
 
+LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)s %(message)s"
+LOG_DATEFMT = "%Y-%m-%d %H:%M:%S"
+
+
+class _FlightFirstHandler(logging.StreamHandler):
+    """A stream handler that never interrupts the flight: on a full disk under ``swarm
+    launch``'s ``agents/<id>.log`` a line is lost (the run log counts its own losses,
+    ``log_write_errors``) instead of logging's "--- Logging error ---" traceback."""
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        return
+
+
+def progress_logger(stream: Any, agent_id: str) -> logging.Logger:
+    """The agent's progress log: ``2026-12-17 18:59:01.123 INFO f1: ...`` lines on
+    ``stream``.  A logger of its own, outside logging's process-wide tree (no global
+    configuration, nothing propagates to the root logger)."""
+    log = logging.Logger(f"swarm.agent.{agent_id}", logging.INFO)
+    handler = _FlightFirstHandler(stream)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT, LOG_DATEFMT))
+    log.addHandler(handler)
+    return log
+
+
 def run_agent(cfg: SwarmConfig, opts: AgentOptions) -> int:
-    """Entry point used by the CLI; progress goes to stderr."""
-
-    def progress(s: str) -> None:
-        if not opts.quiet:
-            # stderr on a full disk (swarm launch's agents/<id>.log): the flight goes on;
-            # the run log counts its own losses (log_write_errors)
-            with contextlib.suppress(OSError):
-                print(s, file=sys.stderr, flush=True)
-
-    agent = Agent(cfg, opts, progress=progress)
+    """Entry point used by the CLI; progress goes to stderr through :func:`progress_logger`
+    (INFO; the run log's write problems as WARNING)."""
+    log = progress_logger(sys.stderr, opts.agent_id)
+    if opts.quiet:
+        log.setLevel(logging.WARNING)
+    agent = Agent(cfg, opts, progress=log.info, warn=log.warning)
     agent.install_signal_handlers()
     return agent.run()
