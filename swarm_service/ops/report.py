@@ -312,50 +312,86 @@ def plot_formation_error(logs: dict[str, list[dict[str, Any]]],
                color="g", label="±5 cm")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("formation error [cm]")
+    ax.set_title("followers' formation error (altitude minus leader estimate + offset)")
     _legend(ax)
     return _save(fig, path)
+
+
+_ENTRY_STYLES = (("o", "-"), ("s", "--"), ("^", ":"), ("D", "-."))
+"""Marker and line style per P entry: with one colour per agent, 10 series stay apart
+without relying on colour alone."""
+
+
+def learned_p_figure(logs: dict[str, list[dict[str, Any]]],
+                     p_star: list[float] | None) -> Any:
+    """Per accepted update, each diagonal entry's relative error against the nominal P*,
+    ``|p_jj - p*_jj| / |p*_jj|``, on a log axis (or ``|p_jj|`` when P* is unknown): one
+    colour per follower, one marker and line style per entry."""
+    fig, ax = _figure((10, 5))
+    colours = iter(f"C{i}" for i in range(100))
+    for aid, recs in logs.items():
+        gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")
+                 and r.get("accepted")]
+        if not gains:
+            continue
+        colour = next(colours)
+        t = np.array([g["t_s"] for g in gains])
+        D = np.array([g["diag_P"] for g in gains], dtype=float)
+        for j in range(D.shape[1]):
+            ref = p_star[j] if p_star is not None and j < len(p_star) else None
+            y = np.abs(D[:, j] - ref) / abs(ref) if ref else np.abs(D[:, j])
+            marker, line = _ENTRY_STYLES[j % len(_ENTRY_STYLES)]
+            ax.plot(t, np.maximum(y, 1e-6), marker=marker, ls=line, ms=4, color=colour,
+                    label=f"{aid} p{j + 1}{j + 1}")
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    if p_star is not None:
+        ax.set_ylabel("|p_jj - p*_jj| / |p*_jj|  (relative error)")
+        ax.set_title("learned P against the nominal P*: relative error per diagonal entry")
+    else:
+        ax.set_ylabel("|p_jj|")
+        ax.set_title("learned P diagonal (P* unknown for this run)")
+    ax.grid(True, which="major", alpha=0.3)
+    _legend(ax, fontsize=7, ncol=4, loc="best")
+    return fig
 
 
 def plot_learned_p(logs: dict[str, list[dict[str, Any]]], p_star: list[float] | None,
                    path: Path) -> Path:
-    """The diagonal of each accepted learned P over time against the nominal P* (dashed)."""
-    fig, ax = _figure((10, 5))
-    for aid, recs in logs.items():
-        gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")]
-        if not gains:
-            continue
-        t = [g["t_s"] for g in gains]
-        D = np.array([g["diag_P"] for g in gains])
-        ok = np.array([bool(g["accepted"]) for g in gains])
-        for j in range(D.shape[1]):
-            ax.plot(np.array(t)[ok], D[ok, j], "o-", ms=3, label=f"{aid} p{j + 1}{j + 1}")
-    if p_star is not None:
-        for j, v in enumerate(p_star):
-            ax.axhline(v, ls="--", lw=0.8, color="k")
-            ax.text(1.0, v, f" p*{j + 1}{j + 1}", va="center", fontsize=7,
-                    transform=ax.get_yaxis_transform())
-    ax.set_yscale("symlog")
-    ax.set_xlabel("t [s]")
-    ax.set_title("learned P diagonal (accepted updates) against the nominal P* (dashed)")
-    _legend(ax, fontsize=6, ncol=3)
-    return _save(fig, path)
+    """:func:`learned_p_figure` as a PNG."""
+    return _save(learned_p_figure(logs, p_star), path)
+
+
+def tick_times_figure(logs: dict[str, list[dict[str, Any]]],
+                      starts: dict[str, dict[str, Any]]) -> Any:
+    """Histogram of tick execution times, its axis scaled to the data; the deadline (the
+    period) is a line when it falls inside, else an arrow at the edge saying how far off."""
+    fig, ax = _figure((8, 4))
+    period_ms = None
+    data = {aid: [r["exec_ms"] for r in _telemetry(recs)] for aid, recs in logs.items()}
+    top = max((max(v) for v in data.values() if v), default=0.0) * 1.1
+    for aid, ms in data.items():
+        if ms:
+            ax.hist(ms, bins=np.linspace(0.0, top or 1.0, 60), alpha=0.5, label=aid, log=True)
+        period_ms = (starts[aid].get("period_s") or 0.05) * 1e3
+    if period_ms and period_ms <= top:
+        ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
+    elif period_ms and top > 0:
+        ax.set_xlim(0.0, top)
+        ax.annotate(f"deadline {period_ms:.0f} ms →\n(longest tick {top / 1.1:.1f} ms)",
+                    xy=(1.0, 0.9), xycoords="axes fraction", ha="right", va="top",
+                    color="r", fontsize=9)
+    ax.set_xlabel("tick execution time [ms]")
+    ax.set_ylabel("ticks")
+    ax.set_title("control tick execution time, every agent")
+    _legend(ax)
+    return fig
 
 
 def plot_tick_times(logs: dict[str, list[dict[str, Any]]],
                     starts: dict[str, dict[str, Any]], path: Path) -> Path:
-    """Histogram of tick execution times with the deadline (the last agent's period)."""
-    fig, ax = _figure((8, 4))
-    period_ms = None
-    for aid, recs in logs.items():
-        tel = _telemetry(recs)
-        if tel:
-            ax.hist([r["exec_ms"] for r in tel], bins=50, alpha=0.5, label=aid, log=True)
-        period_ms = (starts[aid].get("period_s") or 0.05) * 1e3
-    if period_ms:
-        ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
-    ax.set_xlabel("tick execution time [ms]")
-    _legend(ax)
-    return _save(fig, path)
+    """:func:`tick_times_figure` as a PNG."""
+    return _save(tick_times_figure(logs, starts), path)
 
 
 def _p_star(run_dir: Path) -> list[float] | None:
