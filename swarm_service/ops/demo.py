@@ -12,7 +12,8 @@ supervisor until SIGINT/SIGTERM, then has every drone land.
 from __future__ import annotations
 
 import contextlib
-import json
+import math
+import os
 import random
 import signal
 import socket
@@ -25,7 +26,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from swarm_service.agent.runlog import json_safe, read_records
+from swarm_service.agent.runlog import read_records, strict_dumps
 from swarm_service.errors import ConfigError
 from swarm_service.ops.report import merge_events, one_time_base, render, summarise, write_plots
 from swarm_service.ops.supervisor import MOCK_SWARM_PARAMS, Supervisor, agent_argv, mock_argv
@@ -58,6 +59,23 @@ def pick_ports(n_mock: int, n_zenoh: int, rng: random.Random) -> tuple[int, list
         if p not in taken and p not in zen and _bindable(p):
             zen.append(p)
     return base, zen
+
+
+MAX_DRONES = 255
+"""The most drones a demo can have: one MAVLink SYSID each, 1-255.  Their ports fit too: the
+mock's TCP ports (stride 10) in 20000-29999 and one Zenoh port each in 30000-32699."""
+DRONES_PER_CPU = 4
+"""Above this many drones per CPU, a demo is not expected to keep its agents' loops in real
+time on this machine (``swarm bench``'s scale sweep measures the real figure); it says so."""
+
+
+def drones_note(drones: int, cpus: int | None) -> str | None:
+    """A note when ``drones`` is more than this machine is expected to fly in real time."""
+    n = cpus or 1
+    if drones <= DRONES_PER_CPU * n:
+        return None
+    return (f"{drones} drones on {n} CPU(s) is above the ~{DRONES_PER_CPU * n} this machine is "
+            "expected to fly in real time: expect deadline misses (swarm bench measures it)")
 
 
 FORMATION_OFFSETS_M = (1.0, -1.0, 2.0, 0.5, -0.5, 1.5)
@@ -183,9 +201,10 @@ def check_demo_args(drones: int, duration_s: float, learner: str, period_s: floa
     """The demo's flags checked before anything is written: the agents' own bounds, named by
     the demo's flags (the config file is written after).  Returns ``(period_s, learner)``
     as the config parser has them."""
-    if drones < 2:
-        raise ConfigError(f"--drones: need at least 2 (a leader and a follower), got {drones}")
-    if duration_s <= 0:
+    if not 2 <= drones <= MAX_DRONES:
+        raise ConfigError(f"--drones: need 2 (a leader and a follower) to {MAX_DRONES} (one "
+                          f"MAVLink SYSID each), got {drones}")
+    if not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"--duration: must be > 0, got {duration_s}")
     from swarm_service import config
 
@@ -227,6 +246,9 @@ def new_demo_run(run_dir: Path | None, drones: int, learner: str, period_s: floa
     return DemoRun(run_dir, cfg_path, [a.id for a in cfg.agents], base)
 
 
+INTERRUPTED = 130
+"""Exit status of a demo stopped by SIGINT/SIGTERM (128 + SIGINT, as a shell reports it)."""
+
 TAKEOFF_TIMEOUT_S = 180.0
 """The demo gives up when not every drone is airborne this long after the start."""
 
@@ -264,7 +286,7 @@ def record_demo(run: DemoRun) -> dict[str, Any]:
     summary["plots"] = [str(p) for p in write_plots(run.run_dir)]
     summary["config"] = str(run.cfg_path)
     summary["events"] = str(run.run_dir / "events.jsonl")
-    (run.run_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
+    (run.run_dir / "summary.json").write_text(strict_dumps(summary, indent=1))
     return summary
 
 
@@ -272,7 +294,7 @@ def demo_verdict(summary: dict[str, Any], run_dir: Path, as_json: bool) -> int:
     """Print the summary; exit status 1 (and say so on stderr) unless every follower reached
     its formation."""
     if as_json:
-        print(json.dumps(json_safe(summary)))
+        print(strict_dumps(summary))
     else:
         print(render(summary))
         print(f"plots: {run_dir / 'plots'}")
@@ -288,11 +310,15 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
              seed: int | None, live: bool = True) -> int:
     """``swarm demo``: set up a run folder, fly the mock swarm, land, record, judge."""
     period_s, learner = check_demo_args(drones, duration_s, learner, period_s, inject_delay_ms)
+    t_start = time.monotonic()
     run = new_demo_run(run_dir, drones, learner, period_s, random.Random(seed))
     extra: list[str] = []  # agents' progress goes to agents/<id>.log, shown while starting
     if inject_delay_ms is not None:
         extra += ["--inject-learner-delay-ms", str(inject_delay_ms)]
     report = _progress if not as_json else (lambda s: print(f"swarm: {s}", file=sys.stderr))
+    note = drones_note(drones, os.cpu_count())
+    if note:
+        report(f"note: {note}")
     with _stop_on_signals() as stop:
         with Supervisor(report=report) as sup:
             sup.add("sitl-mock", mock_argv(drones, run.mock_base, ready_delay_s=2.0,
@@ -306,6 +332,11 @@ def run_demo(drones: int, duration_s: float, learner: str, period_s: float,
             fly_demo(sup, run, duration_s, stop, report, view)
             report("landing every drone")
         summary = record_demo(run)
+        if stop.is_set():
+            # a flight cut short proves nothing about formation: no verdict, the shell's 130
+            report(f"interrupted after {time.monotonic() - t_start:.0f} s; every drone landed; "
+                   f"records in {run.run_dir}")
+            return INTERRUPTED
     return demo_verdict(summary, run.run_dir, as_json)
 
 

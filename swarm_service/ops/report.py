@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_service.agent.runlog import read_records
+from swarm_service.agent.runlog import read_records, strict_dumps
 
 FORMATION_THRESHOLD_M = 0.05
 """A follower is in formation while its 2 s moving RMS formation error is <= 5 cm."""
@@ -148,10 +148,16 @@ def leader_summary(aid: str, tel: list[dict[str, Any]]) -> dict[str, Any]:
 
 def formation_section(t: np.ndarray, e: np.ndarray) -> dict[str, Any]:
     """Time to formation and the RMS error from then on; a follower that never got there is
-    judged on the second half of its flight."""
+    judged on the second half of its flight.
+
+    ``in_formation``: the follower met the rule within the run, i.e. it got there and then
+    held formation for at least one full window (:data:`WINDOW_S`) before its flight ended.
+    One that got there in the last moments (30.7 s into a 31 s log) has not shown it holds."""
     tf = time_to_formation(t, e) if t.size else math.nan
     after = e[t >= tf] if math.isfinite(tf) else e[t >= (t[-1] / 2 if t.size else 0)]
-    return {"formation_rms_error_m": _rms(after), "time_to_formation_s": tf}
+    held = bool(math.isfinite(tf) and float(t[-1]) - tf >= WINDOW_S)
+    return {"formation_rms_error_m": _rms(after), "time_to_formation_s": tf,
+            "in_formation": held}
 
 
 def gain_update_section(gains: list[dict[str, Any]]) -> dict[str, Any]:
@@ -224,7 +230,7 @@ def summarise(run_dir: Path) -> dict[str, Any]:
             leader = leader_summary(aid, _telemetry(recs)) or leader
         else:
             followers.append(follower_summary(aid, recs, K_true))
-    reached = bool(followers) and all(math.isfinite(f["time_to_formation_s"]) for f in followers)
+    reached = bool(followers) and all(f["in_formation"] for f in followers)
     return {"run_dir": str(run_dir), "followers": followers, "leader": leader,
             "formation_reached": reached,
             "threshold_m": FORMATION_THRESHOLD_M}
@@ -242,7 +248,7 @@ def merge_events(run_dir: Path) -> Path:
     try:
         with open(tmp, "w", encoding="utf-8") as f:
             for r in recs:
-                f.write(json.dumps(r, separators=(",", ":")) + "\n")
+                f.write(strict_dumps(r, separators=(",", ":")) + "\n")
         tmp.replace(out)
     except OSError:
         with contextlib.suppress(OSError):
@@ -289,7 +295,7 @@ def plot_altitudes(logs: dict[str, list[dict[str, Any]]], path: Path) -> Path:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("altitude [m]")
     ax.set_title("altitudes (solid) against their references (dashed)")
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -306,50 +312,86 @@ def plot_formation_error(logs: dict[str, list[dict[str, Any]]],
                color="g", label="±5 cm")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("formation error [cm]")
-    ax.legend()
+    ax.set_title("followers' formation error (altitude minus leader estimate + offset)")
+    _legend(ax)
     return _save(fig, path)
+
+
+_ENTRY_STYLES = (("o", "-"), ("s", "--"), ("^", ":"), ("D", "-."))
+"""Marker and line style per P entry: with one colour per agent, 10 series stay apart
+without relying on colour alone."""
+
+
+def learned_p_figure(logs: dict[str, list[dict[str, Any]]],
+                     p_star: list[float] | None) -> Any:
+    """Per accepted update, each diagonal entry's relative error against the nominal P*,
+    ``|p_jj - p*_jj| / |p*_jj|``, on a log axis (or ``|p_jj|`` when P* is unknown): one
+    colour per follower, one marker and line style per entry."""
+    fig, ax = _figure((10, 5))
+    colours = iter(f"C{i}" for i in range(100))
+    for aid, recs in logs.items():
+        gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")
+                 and r.get("accepted")]
+        if not gains:
+            continue
+        colour = next(colours)
+        t = np.array([g["t_s"] for g in gains])
+        D = np.array([g["diag_P"] for g in gains], dtype=float)
+        for j in range(D.shape[1]):
+            ref = p_star[j] if p_star is not None and j < len(p_star) else None
+            y = np.abs(D[:, j] - ref) / abs(ref) if ref else np.abs(D[:, j])
+            marker, line = _ENTRY_STYLES[j % len(_ENTRY_STYLES)]
+            ax.plot(t, np.maximum(y, 1e-6), marker=marker, ls=line, ms=4, color=colour,
+                    label=f"{aid} p{j + 1}{j + 1}")
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    if p_star is not None:
+        ax.set_ylabel("|p_jj - p*_jj| / |p*_jj|  (relative error)")
+        ax.set_title("learned P against the nominal P*: relative error per diagonal entry")
+    else:
+        ax.set_ylabel("|p_jj|")
+        ax.set_title("learned P diagonal (P* unknown for this run)")
+    ax.grid(True, which="major", alpha=0.3)
+    _legend(ax, fontsize=7, ncol=4, loc="best")
+    return fig
 
 
 def plot_learned_p(logs: dict[str, list[dict[str, Any]]], p_star: list[float] | None,
                    path: Path) -> Path:
-    """The diagonal of each accepted learned P over time against the nominal P* (dashed)."""
-    fig, ax = _figure((10, 5))
-    for aid, recs in logs.items():
-        gains = [r for r in recs if r.get("type") == "gain" and r.get("diag_P")]
-        if not gains:
-            continue
-        t = [g["t_s"] for g in gains]
-        D = np.array([g["diag_P"] for g in gains])
-        ok = np.array([bool(g["accepted"]) for g in gains])
-        for j in range(D.shape[1]):
-            ax.plot(np.array(t)[ok], D[ok, j], "o-", ms=3, label=f"{aid} p{j + 1}{j + 1}")
-    if p_star is not None:
-        for j, v in enumerate(p_star):
-            ax.axhline(v, ls="--", lw=0.8, color="k")
-            ax.text(1.0, v, f" p*{j + 1}{j + 1}", va="center", fontsize=7,
-                    transform=ax.get_yaxis_transform())
-    ax.set_yscale("symlog")
-    ax.set_xlabel("t [s]")
-    ax.set_title("learned P diagonal (accepted updates) against the nominal P* (dashed)")
-    ax.legend(fontsize=6, ncol=3)
-    return _save(fig, path)
+    """:func:`learned_p_figure` as a PNG."""
+    return _save(learned_p_figure(logs, p_star), path)
+
+
+def tick_times_figure(logs: dict[str, list[dict[str, Any]]],
+                      starts: dict[str, dict[str, Any]]) -> Any:
+    """Histogram of tick execution times, its axis scaled to the data; the deadline (the
+    period) is a line when it falls inside, else an arrow at the edge saying how far off."""
+    fig, ax = _figure((8, 4))
+    period_ms = None
+    data = {aid: [r["exec_ms"] for r in _telemetry(recs)] for aid, recs in logs.items()}
+    top = max((max(v) for v in data.values() if v), default=0.0) * 1.1
+    for aid, ms in data.items():
+        if ms:
+            ax.hist(ms, bins=np.linspace(0.0, top or 1.0, 60), alpha=0.5, label=aid, log=True)
+        period_ms = (starts[aid].get("period_s") or 0.05) * 1e3
+    if period_ms and period_ms <= top:
+        ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
+    elif period_ms and top > 0:
+        ax.set_xlim(0.0, top)
+        ax.annotate(f"deadline {period_ms:.0f} ms →\n(longest tick {top / 1.1:.1f} ms)",
+                    xy=(1.0, 0.9), xycoords="axes fraction", ha="right", va="top",
+                    color="r", fontsize=9)
+    ax.set_xlabel("tick execution time [ms]")
+    ax.set_ylabel("ticks")
+    ax.set_title("control tick execution time, every agent")
+    _legend(ax)
+    return fig
 
 
 def plot_tick_times(logs: dict[str, list[dict[str, Any]]],
                     starts: dict[str, dict[str, Any]], path: Path) -> Path:
-    """Histogram of tick execution times with the deadline (the last agent's period)."""
-    fig, ax = _figure((8, 4))
-    period_ms = None
-    for aid, recs in logs.items():
-        tel = _telemetry(recs)
-        if tel:
-            ax.hist([r["exec_ms"] for r in tel], bins=50, alpha=0.5, label=aid, log=True)
-        period_ms = (starts[aid].get("period_s") or 0.05) * 1e3
-    if period_ms:
-        ax.axvline(period_ms, color="r", label=f"deadline (period {period_ms:.0f} ms)")
-    ax.set_xlabel("tick execution time [ms]")
-    ax.legend()
-    return _save(fig, path)
+    """:func:`tick_times_figure` as a PNG."""
+    return _save(tick_times_figure(logs, starts), path)
 
 
 def _p_star(run_dir: Path) -> list[float] | None:
@@ -362,6 +404,13 @@ def _p_star(run_dir: Path) -> list[float] | None:
         return [float(v) for v in np.diag(dare(*pr.discrete, pr.Qd, pr.Rd).P)]
     except Exception:
         return None
+
+
+def _legend(ax: Any, **kw: Any) -> None:
+    """A legend when something is labelled: an empty one makes matplotlib warn on the
+    terminal ("No artists with labels found"), e.g. for a demo stopped during start-up."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -379,7 +428,8 @@ def render(summary: dict[str, Any]) -> str:
     ld = summary.get("leader") or {}
     if ld:
         rms_cm = 100 * ld["tracking_rms_error_m"]
-        lines.append(f"leader {ld['id']}: profile tracking RMS {rms_cm:.1f} cm over "
+        who = "leader" if ld["id"] == "leader" else f"leader {ld['id']}"  # not "leader leader"
+        lines.append(f"{who}: profile tracking RMS {rms_cm:.1f} cm over "
                      f"{ld['flight_s']:.0f} s")
     hdr = (f"{'follower':<10}{'in formation':>13}{'RMS err':>9}{'updates':>9}{'rejected':>10}"
            f"{'misses':>8}{'|K-K*|/|K*|':>13}{'vs true':>9}  rejected by reason")
@@ -387,8 +437,10 @@ def render(summary: dict[str, Any]) -> str:
     for f in summary["followers"]:
         tf = f["time_to_formation_s"]
         true = f.get("gain_rel_err_true_model")
+        when = ("never" if not math.isfinite(tf)
+                else f"{tf:.1f} s" if f.get("in_formation", True) else f"late {tf:.1f} s")
         lines.append(
-            f"{f['id']:<10}{(f'{tf:.1f} s' if math.isfinite(tf) else 'never'):>13}"
+            f"{f['id']:<10}{when:>13}"
             f"{100 * f['formation_rms_error_m']:>7.2f}cm{f['gain_updates_accepted']:>9}"
             f"{f['gain_updates_rejected']:>10}{f['deadline_misses']:>8}"
             f"{f['gain_rel_err']:>13.3f}{(f'{true:.3f}' if true is not None else '-'):>9}  "
@@ -408,8 +460,7 @@ def report_main(run_dir: str, as_json: bool) -> int:
     summary = summarise(d)
     merge_events(d)
     summary["plots"] = [str(p) for p in write_plots(d)]
-    from swarm_service.agent.runlog import json_safe
 
-    (d / "summary.json").write_text(json.dumps(json_safe(summary), indent=1))
-    print(json.dumps(json_safe(summary)) if as_json else render(summary))
+    (d / "summary.json").write_text(strict_dumps(summary, indent=1))
+    print(strict_dumps(summary) if as_json else render(summary))
     return 0 if summary["formation_reached"] else 1

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import math
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from swarm_service.agent.runlog import strict_dumps
 from swarm_service.control.reproduce import Experiment
 
 
@@ -125,25 +127,21 @@ def main(as_json: bool, plots: str | None, seed: int = 1) -> int:
 
     from swarm_service.control.reproduce import reproduce
 
+    print("swarm reproduce: running the paper's drone and robot experiments (about 30 s on "
+          "2 cores) ...", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
     with warnings.catch_warnings():
         # the literal learner overflows on purpose (it diverges); that is reported, not warned
         warnings.simplefilter("ignore", RuntimeWarning)
         summary, exp = reproduce(seed)
+    print(f"swarm reproduce: done in {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     if plots:
         files = write_plots(exp, Path(plots))
         summary["plots"] = [str(f) for f in files]
     if as_json:
-        print(json.dumps(summary, default=_json_default, allow_nan=True))
+        print(strict_dumps(summary))
     else:
         print(render_table(summary))
         if plots:
             print(f"\nplots written to {plots}")
     return 0
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
