@@ -14,7 +14,6 @@ does not stabilise the true model).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shutil
 import sys
@@ -31,6 +30,7 @@ import numpy as np
 from sitl_mock.simbus import BusModel
 from sitl_mock.swarmsim import FAULTS, Fault, Flight, ParamChange, parse_fault, simulate
 from swarm_service import config as swarm_config
+from swarm_service.agent.runlog import strict_dumps
 from swarm_service.config import SwarmConfig
 from swarm_service.errors import ConfigError
 
@@ -223,7 +223,7 @@ def write_run_dir(run_dir: Path, config_text: str, flight: Flight, doc: dict[str
             now[0] = t
             log.write(kind, **fields)
         log.close()
-    (run_dir / "summary.json").write_text(json.dumps(_without_wall(doc), indent=1,
+    (run_dir / "summary.json").write_text(strict_dumps(_without_wall(doc), indent=1,
                                                      sort_keys=True) + "\n")
 
 
@@ -385,7 +385,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "swarm sim") -> int:
         flown = sum(r["duration_s"] + 15.0 for r in runs)
         doc = {"runs": runs, "stats": stats(runs), "wall_s": round(wall, 2),
                "speedup": round(flown / wall, 1)}
-    print(json.dumps(doc, sort_keys=True, allow_nan=False) if a.json else render(doc))
+    print(strict_dumps(doc, sort_keys=True) if a.json else render(doc))
     return 0
 
 
@@ -403,7 +403,7 @@ def render(doc: dict[str, Any]) -> str:
             for f in r["followers"]]
     if "stats" in doc:
         out.append(f"over {len(runs)} seeds ({doc['speedup']:g}x real time): "
-                   + json.dumps(doc["stats"], sort_keys=True))
+                   + strict_dumps(doc["stats"], sort_keys=True))
     return "\n".join(out)
 
 

@@ -584,19 +584,24 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
 
         metrics = SwarmMetrics(opts.members)
     watcher = SwarmWatcher(opts.bus, swarm=opts.swarm, members=opts.members)
-    previous: Any = None
+    previous: dict[signal.Signals, Any] = {}
     main_thread = threading.current_thread() is threading.main_thread()
     try:
         with _maybe(metrics, opts.prometheus), watcher:
             mon = Monitor(opts, watcher, stream, metrics)
 
-            def on_term(signum: int, frame: FrameType | None) -> None:
+            def on_stop(signum: int, frame: FrameType | None) -> None:
                 mon.stop.set()
 
             if main_thread:
-                previous = signal.signal(signal.SIGTERM, on_term)
+                # Ctrl-C too stops the loop through the event, not as a KeyboardInterrupt: one
+                # raised between a lock's acquire and its `with` block leaves the lock held,
+                # and the Zenoh callback threads that need it then keep the session from
+                # closing (CI, loaded: SIGINT, and the monitor never exited)
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    previous[sig] = signal.signal(sig, on_stop)
             return mon.loop()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # before the handler is in place
         return 0
     except BrokenPipeError:  # `swarm monitor --json | head`
         # Python's docs' recipe: point stdout at /dev/null so the exit flush stays quiet.
@@ -604,8 +609,8 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     finally:
-        if main_thread and previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 @contextmanager
