@@ -55,8 +55,6 @@ CLIMB_S = 15.0
 """Seconds the vehicles climb to their start altitude before the agents start."""
 HEARTBEAT_PERIOD_S = 1.0
 """The vehicle's HEARTBEAT period (ArduCopter: 1 Hz)."""
-RESTART_GAP_S = 1.0
-"""A restarted agent's process is back this long after it died (the supervisor's backoff)."""
 DEFAULT_FAULT_S = 5.0
 """How long a fault lasts unless its ``+D`` says."""
 
@@ -69,8 +67,9 @@ FAULTS: dict[str, str] = {
                  "nothing of each other, liveliness included",
     "packet_loss": "30 % of the bus's copies are lost for D s",
     "jitter": "the bus's delay is 2-152 ms (uniform) for D s",
-    "restart": "the agent's process dies and is back 1 s later, resuming from its gain store "
-               "over the vehicle still flying",
+    "restart": "the agent's process dies and is back in control D s later (real kill -9: "
+               "restarted after ~2 s, taking over ~3 s later), resuming from its gain store over "
+               "the vehicle still flying",
     "leader_loss": "the leader's process dies for good (its state ages, its liveliness goes)",
     "payload": "the agent's vehicle loses 30 % of its mass (SIM_MASS_PCT = -30)",
 }
@@ -328,7 +327,7 @@ class _Sim:
             self.bus.degrade(self.now, end, BusModel(self.bus.model.latency_s, 0.15,
                                                      self.bus.model.loss))
         elif f.name == "restart":
-            self.kill(a, self.now + RESTART_GAP_S)
+            self.kill(a, end)
         elif f.name == "leader_loss":
             self.kill(a, math.inf)
         elif f.name == "payload":

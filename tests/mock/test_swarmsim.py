@@ -83,6 +83,9 @@ def test_parameters_set_in_flight_reach_that_vehicle_only() -> None:
 
 
 FAULT_T = 20.0
+RECOVERY_S = 5.0
+"""A restarted follower back in formation (3 s RMS within 5 cm) this long after its takeover,
+5 s after it died (tests/system/test_faults.py's kill -9 test checks the real processes)."""
 
 
 def modes(doc: dict, fid: str) -> list[str]:
@@ -118,20 +121,32 @@ def test_every_fault_scenario_does_what_it_says_and_the_swarm_recovers_or_lands(
 
 
 def test_a_restarted_agent_takes_over_in_flight_from_its_gain_store(tmp_path: Path) -> None:
-    """kill -9 of f2 at 50 s, after it accepted updates: back 1 s later, it resumes the stored
-    gain (a ``resume`` record) over the vehicle still flying (``takeover``), no take-off."""
+    """kill -9 of f2 at 50 s, after it accepted updates: back 5 s later (as a real kill -9 is
+    taken over), it resumes the stored gain (a ``resume`` record) over the vehicle still flying
+    (``takeover``), no take-off, and is back in formation soon."""
     cfg = config.load(SHIPPED)
     flight = simulate(cfg, 1, 60.0, faults=[Fault("restart", 50.0, "f2", 5.0)],
                       state_dir=tmp_path)
     kinds = [(k, t - flight.t0) for k, t, _ in flight.records["f2"]]
     stop = next(t for k, t in kinds if k == "stop")
     takeover = next(t for k, t in kinds if k == "takeover")
-    assert 49.9 <= stop <= 50.1 and takeover == pytest.approx(stop + 1.0, abs=0.06)
+    assert 49.9 <= stop <= 50.1 and takeover == pytest.approx(stop + 5.0, abs=0.06)
     resume = next(f for k, _, f in flight.records["f2"] if k == "resume")
     accepted = [f for k, t, f in flight.records["f2"] if k == "gain" and f["accepted"]
                 and t - flight.t0 < 50.0]
     assert accepted, "f2 learned nothing before the restart; the test needs a seed that does"
     assert resume["K"] == pytest.approx(accepted[-1]["new_K"])
+    # back in formation (3 s RMS within 5 cm) soon after the takeover, with the stored gain
+    tel = [(t, f["formation_error_m"]) for k, t, f in flight.records["f2"]
+           if k == "telemetry" and t - flight.t0 >= takeover]
+    back = next(ti - tel[0][0] for i, (ti, _) in enumerate(tel)
+                if (w := [e for t, e in tel[i:] if t < ti + 3.0])
+                and (sum(e * e for e in w) / len(w)) ** 0.5 < 0.05)
+    print(f"f2 restarted: back in formation {back:.2f} s after its takeover")
+    assert back <= RECOVERY_S
+    # 5 s without control while the leader's profile moves at up to 0.105 m/s (0.5 m over
+    # 30 s): about 0.5 m to make up at the takeover, never a second such distance
+    assert max(abs(e) for _, e in tel) < 0.75
 
 
 def test_the_bus_delivers_in_order_drops_late_copies_and_partitions() -> None:
