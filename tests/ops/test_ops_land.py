@@ -1,9 +1,7 @@
 """``swarm land`` against a real ``swarm launch --with-mock``: land one agent, then all (the
 one already down is skipped and said so), exit 0 quickly; and against an empty bus."""
 
-import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -24,7 +22,8 @@ def _flying(run, agents):
                for f in logs)
 
 
-def test_land_one_then_all_skips_the_ended_agent_and_exits_0_within_20_s(tmp_path):
+def test_land_one_then_all_skips_the_ended_agent_and_exits_0_within_20_s(tmp_path,
+                                                                        stop_launch):
     base, zp = pick_ports(3, 3, random.Random())
     cfg = tmp_path / "swarm.toml"
     cfg.write_text(demo_config(3, base, zp, tmp_path / "state", "rls", 0.05))
@@ -58,13 +57,7 @@ def test_land_one_then_all_skips_the_ended_agent_and_exits_0_within_20_s(tmp_pat
         text = (tmp_path / "launch.log").read_text()
         assert "f1 finished (status 0" in text and "leader finished (status 0" in text, text
     finally:
-        if launch.poll() is None:
-            launch.send_signal(signal.SIGTERM)
-        try:
-            launch.wait(120)
-        except subprocess.TimeoutExpired:
-            os.killpg(launch.pid, signal.SIGKILL)
-            launch.wait(10)
+        stop_launch(launch)
     assert launch.returncode == 0
 
 

@@ -2,8 +2,6 @@
 as null in JSON, and ``--headless`` serves metrics without printing a table."""
 
 import json
-import random
-import socket
 import subprocess
 import sys
 import time
@@ -62,22 +60,10 @@ def test_never_updated_is_null_in_the_json_line():
     assert doc["fields"]["formation_error_m"] == 0.0234
 
 
-def _free_port():
-    rng = random.Random()
-    while True:
-        p = rng.randrange(20000, 30000)
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", p))
-            except OSError:
-                continue
-            return p
-
-
 @pytest.mark.slow
 @pytest.mark.multiproc
-def test_headless_serves_metrics_and_prints_no_table():
-    prom, zen = _free_port(), _free_port()
+def test_headless_serves_metrics_and_prints_no_table(free_port):
+    prom, zen = free_port(), free_port()
     p = subprocess.Popen([sys.executable, "-m", "swarm_service.cli", "monitor", "--swarm", "hl",
                           "--members", "leader,f1", "--connect", f"tcp/127.0.0.1:{zen}",
                           "--prometheus", f"127.0.0.1:{prom}", "--headless", "--interval-s",
