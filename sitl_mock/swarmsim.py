@@ -42,6 +42,7 @@ from swarm_service.agent.learning import (
     LearnerWorker,
     learner_counters,
 )
+from swarm_service.agent.runner import envelope_within
 from swarm_service.agent.setup import FlightBuilder
 from swarm_service.agent.tick import Tick, TickInputs
 from swarm_service.bus.codec import Role, State
@@ -187,16 +188,9 @@ def _position(v: Vehicle, sysid: int) -> LocalPosition:
 
 def _envelope(cfg: SwarmConfig, params: ParamStore) -> VerticalEnvelope:
     """The envelope the agent builds at start-up from the limits it reads (same profile code,
-    the vehicle's parameters instead of PARAM_VALUE replies)."""
+    the vehicle's parameters instead of PARAM_VALUE replies; the mock's fence is off)."""
     ap = ARDUCOPTER_GUIDED.read_limits(lambda n: params.get(n) if n in params else None)
-    lim = cfg.limits
-    return VerticalEnvelope(
-        accel_up_mps2=min(lim.accel_up_mps2, ap.accel_up_mps2),
-        accel_down_mps2=min(lim.accel_down_mps2, ap.accel_down_mps2),
-        min_altitude_m=lim.min_altitude_m, max_altitude_m=lim.max_altitude_m,
-        climb_max_mps=min(lim.max_climb_mps, ap.climb_max_mps),
-        descent_max_mps=min(lim.max_descent_mps, ap.descent_max_mps),
-        jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
+    return envelope_within(cfg, ap, cfg.limits.max_altitude_m)
 
 
 @dataclass

@@ -110,10 +110,17 @@ def read_autopilot_limits(link: VehiclePort, cfg: SwarmConfig,
         progress(f"{me.id}: note: the GCS failsafe (FS_GCS_ENABLE) counts HEARTBEATs "
                       f"from system {ap.gcs_sysid} (MAV_GCS_SYSID) only, not this agent's "
                       f"(system {me.sysid}): it does not notice this agent dying")
-    return ap, VerticalEnvelope(
+    return ap, envelope_within(cfg, ap, ceiling)
+
+
+def envelope_within(cfg: SwarmConfig, ap: Any, ceiling_m: float) -> VerticalEnvelope:
+    """The envelope every command passes through: the swarm's limits within the autopilot's
+    (``ap``: what its profile read), below ``ceiling_m``."""
+    lim = cfg.limits
+    return VerticalEnvelope(
         accel_up_mps2=min(lim.accel_up_mps2, ap.accel_up_mps2),
         accel_down_mps2=min(lim.accel_down_mps2, ap.accel_down_mps2),
-        min_altitude_m=lim.min_altitude_m, max_altitude_m=ceiling,
+        min_altitude_m=lim.min_altitude_m, max_altitude_m=ceiling_m,
         climb_max_mps=min(lim.max_climb_mps, ap.climb_max_mps),
         descent_max_mps=min(lim.max_descent_mps, ap.descent_max_mps),
         jerk_mps3=ap.jerk_mps3, margin_m=lim.envelope_margin_m)
